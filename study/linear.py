@@ -1,0 +1,130 @@
+"""Linearisation of the contact-mode loop for python-control: poles, margins, Bode.
+
+In contact the backlash adds only a constant offset, so the loop's dynamics
+are those of the ``none`` model (SPEC section 3). Its matrices come from the
+CasADi model (:func:`study.plant.mode_matrices`); the transport delay, exact
+in time simulation, is replaced here by a Pade approximant of stated order.
+The gear-play position ``theta_b`` is constant in contact and is left out.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import control as ct
+import numpy as np
+
+from .plant import controller_rows, mode_matrices, param_vector
+
+PADE_ORDER = 5
+_KEEP = [0, 1, 2, 4, 5]  # wm, wl, theta_d, xi, q (theta_b is constant in contact)
+
+
+def _contact(plant, variant, gains):
+    p = param_vector(plant, 0.0)
+    mm = mode_matrices("none", variant, p)[1]
+    Ca, Da, Cb, Db, _ = controller_rows("none", variant, p, np.asarray(gains, float)[None, :])
+    A = mm.A[np.ix_(_KEEP, _KEEP)]
+    B = mm.B[_KEEP]
+    e = mm.e[_KEEP]
+    return A, B, e, Ca[0][_KEEP], Da[0], Cb[0][_KEEP], Db[0], mm
+
+
+@lru_cache(maxsize=16)
+def _pade_ss(Td: float, order: int):
+    num, den = ct.pade(Td, order)
+    sys = ct.tf2ss(ct.tf(num, den))
+    return sys.A, sys.B, sys.C, sys.D
+
+
+def loop_statespace(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> ct.StateSpace:
+    """The closed loop from ``r`` to ``(wl, wm, Tm)`` with the delay by Pade(``pade_order``).
+
+    Returns
+    -------
+    control.StateSpace
+        Inputs ``r``; outputs ``wl``, ``wm``, ``Tm``; states named.
+    """
+    A, B, e, Ca, Da, Cb, Db, _ = _contact(plant, variant, gains)
+    n = A.shape[0]
+    names = ["wm", "wl", "theta_d", "xi", "q"]
+    plant_sys = ct.ss(
+        A, np.column_stack([B, e]),
+        np.vstack([Ca, Cb, np.eye(n)[1], np.eye(n)[0], np.eye(n)[4]]),
+        np.array([[0, 0, Da], [0, 0, Db], [0, 0, 0], [0, 0, 0], [0, 1, 0]]),
+        inputs=["Ua", "Ub", "r"], outputs=["a", "b", "wl", "wm", "Tm"], states=names, name="loop",
+    )
+    Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)
+    da = ct.ss(Ap, Bp, Cp, Dp, inputs="a", outputs="Ua", name="delay_a")
+    db = ct.ss(Ap, Bp, Cp, Dp, inputs="b", outputs="Ub", name="delay_b")
+    return ct.interconnect([plant_sys, da, db], inputs="r", outputs=["wl", "wm", "Tm"])
+
+
+def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
+    """The closed-loop state matrix of :func:`loop_statespace`, assembled directly.
+
+    The fast path for a population's stability flag; a test checks that its
+    eigenvalues are python-control's poles.
+    """
+    A, B, _e, Ca, Da, Cb, Db, _ = _contact(plant, variant, gains)
+    Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)
+    n, npd = A.shape[0], Ap.shape[0]
+    Acl = np.zeros((n + 2 * npd, n + 2 * npd))
+    b0, b1 = B[:, :1], B[:, 1:]
+    Acl[:n, :n] = A + b0 @ (Dp @ Ca[None, :]) + b1 @ (Dp @ Cb[None, :])
+    Acl[:n, n:n + npd] = b0 @ Cp
+    Acl[:n, n + npd:] = b1 @ Cp
+    Acl[n:n + npd, :n] = Bp @ Ca[None, :]
+    Acl[n:n + npd, n:n + npd] = Ap
+    Acl[n + npd:, :n] = Bp @ Cb[None, :]
+    Acl[n + npd:, n + npd:] = Ap
+    return Acl
+
+
+def poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
+    """Closed-loop poles of the contact-mode loop (delay by Pade), rad/s."""
+    return np.linalg.eigvals(loop_matrix(plant, variant, gains, pade_order))
+
+
+def is_stable(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> bool:
+    """All poles of the linearised contact loop in the open left half-plane."""
+    return bool(np.max(poles(plant, variant, gains, pade_order).real) < 0.0)
+
+
+def open_loop(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> ct.StateSpace:
+    """The loop broken at the motor-speed measurement, for margins and Nyquist.
+
+    Input: the measured motor speed fed to the controller (``wm_meas``);
+    output: the motor speed ``wm``. The loop gain is ``L = -wm/wm_meas``, so
+    that the closed loop is ``feedback(L)`` with negative feedback.
+    """
+    A, B, e, Ca, Da, Cb, Db, _ = _contact(plant, variant, gains)
+    # the controller sees e = r - wm_meas: move the wm column of (Ca, Cb) onto an input
+    ca_m, cb_m = Ca[0], Cb[0]
+    Ca2, Cb2 = Ca.copy(), Cb.copy()
+    Ca2[0] = 0.0
+    Cb2[0] = 0.0
+    n = A.shape[0]
+    plant_sys = ct.ss(
+        A, np.column_stack([B, np.zeros(n)]), np.vstack([Ca2, Cb2, np.eye(n)[0]]),
+        np.array([[0, 0, ca_m], [0, 0, cb_m], [0, 0, 0]]),
+        inputs=["Ua", "Ub", "wm_meas"], outputs=["a", "b", "wm"], name="open",
+    )
+    Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)
+    da = ct.ss(Ap, Bp, Cp, Dp, inputs="a", outputs="Ua", name="delay_a")
+    db = ct.ss(Ap, Bp, Cp, Dp, inputs="b", outputs="Ub", name="delay_b")
+    sys = ct.interconnect([plant_sys, da, db], inputs="wm_meas", outputs="wm")
+    return -sys
+
+
+def margins(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> dict:
+    """Gain margin (dB), phase margin (deg), crossover frequencies and delay margin (s)."""
+    L = open_loop(plant, variant, gains, pade_order)
+    gm, pm, _sm, wpc, wgc, _wms = ct.stability_margins(L)
+    gm_db = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
+    delay_margin = float(np.deg2rad(pm) / wgc) if np.isfinite(pm) and wgc > 0 else float("inf")
+    return {
+        "gain_margin_db": gm_db, "phase_margin_deg": float(pm),
+        "phase_crossover_rad_s": float(wpc), "gain_crossover_rad_s": float(wgc),
+        "delay_margin_s": delay_margin,
+    }

@@ -1,0 +1,245 @@
+"""Model specifications: a drive's parameters as data, with units and sources.
+
+A model file (``models/*.toml``) holds the plant (Table 1), the backlash, the
+scenario, the engine's numerical settings and, for the paper, what it
+published. Every entry is ``name = { value = ..., unit = "...", source = "..." }``;
+the loader checks the unit against the expected one, rejects unknown and
+missing keys, non-finite numbers, non-positive inertias, stiffness and time
+constants, and names the key and the file in its one-line message.
+
+Example
+-------
+>>> import study
+>>> model = study.load_model()
+>>> model.plant.Jm, model.plant.Td
+(0.4, 0.006)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from .errors import StudyError
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+PAPER_MODEL = MODELS_DIR / "paper.toml"
+
+# name -> (unit, must be strictly positive)
+PLANT_KEYS: dict[str, tuple[str, bool]] = {
+    "Jm": ("kg*m^2", True),
+    "Jl": ("kg*m^2", True),
+    "bm": ("N*m*s/rad", False),
+    "bl": ("N*m*s/rad", False),
+    "k": ("N*m/rad", True),
+    "b": ("N*m*s/rad", True),
+    "Td": ("s", True),
+    "Tc": ("s", True),
+}
+BACKLASH_KEYS = {"deg": ("deg", False), "model": ("-", False)}
+SCENARIO_KEYS = {"r0": ("rad/s", True), "horizon": ("s", True)}
+NUMERICS_KEYS = {
+    "h": ("s", True),
+    "divergence_bound": ("-", True),
+    "max_switches_per_step": ("-", True),
+}
+PUBLISHED_KEYS = {
+    "kp": "N*m*s/rad",
+    "ki": "N*m/rad",
+    "kp1": "variant-dependent",
+    "kd1": "variant-dependent",
+    "itae": "rad*s/s",
+    "overshoot_pct": "%",
+    "rise_time_s": "s",
+    "overshoot_limit_pct": "%",
+}
+BACKLASH_MODELS = ("none", "deadzone", "physical")
+SECTIONS = ("meta", "plant", "backlash", "scenario", "numerics", "published", "ga", "targets")
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Table 1: the two-mass drive and its actuator, SI units.
+
+    Attributes
+    ----------
+    Jm, Jl : float
+        Motor and load moments of inertia, kg m^2.
+    bm, bl : float
+        Motor and load viscous damping, N m s/rad.
+    k : float
+        Shaft stiffness, N m/rad.
+    b : float
+        Shaft damping (``c`` in SPEC), N m s/rad.
+    Td, Tc : float
+        Actuator transport delay and lag time constant, s.
+    """
+
+    Jm: float
+    Jl: float
+    bm: float
+    bl: float
+    k: float
+    b: float
+    Td: float
+    Tc: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class Numerics:
+    """Settings of the default engine: step ``h`` (s), divergence bound (x r0), chatter cap."""
+
+    h: float = 0.0005
+    divergence_bound: float = 1000.0
+    max_switches_per_step: int = 16
+
+
+@dataclass(frozen=True)
+class Model:
+    """A loaded model file: plant, backlash default, scenario, numerics and extras.
+
+    ``ga``, ``targets`` and ``published`` are kept as plain mappings of
+    values (units stripped) for the later stages that read them.
+    """
+
+    name: str
+    path: str
+    sha256: str
+    plant: PlantParams
+    backlash_deg: float = 1.0
+    backlash_model: str = "physical"
+    r0: float = 1.0
+    horizon: float = 5.0
+    numerics: Numerics = field(default_factory=Numerics)
+    published: dict[str, float] = field(default_factory=dict)
+    ga: dict[str, Any] = field(default_factory=dict)
+    targets: dict[str, Any] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def published_gains(self) -> tuple[float, float, float, float]:
+        """Table 3's gains ``(kp, ki, kp1, kd1)``."""
+        try:
+            return tuple(float(self.published[k]) for k in ("kp", "ki", "kp1", "kd1"))
+        except KeyError as exc:
+            raise StudyError(
+                f"{self.path}: [published] has no {exc.args[0]}; give --gains explicitly"
+            ) from None
+
+
+def _entry(path: str, section: str, key: str, raw: Any, unit: str, positive: bool, sources):
+    where = f"{path}: [{section}] {key}"
+    if not isinstance(raw, dict):
+        raise StudyError(f"{where} must be a table {{ value = ..., unit = \"{unit}\" }}")
+    unknown = set(raw) - {"value", "unit", "source"}
+    if unknown:
+        raise StudyError(f"{where} has unknown field(s) {sorted(unknown)}; allowed: value, unit, source")
+    if "value" not in raw or "unit" not in raw:
+        raise StudyError(f"{where} needs both 'value' and 'unit' (unit \"{unit}\")")
+    if raw["unit"] != unit:
+        raise StudyError(f"{where} has unit \"{raw['unit']}\"; expected \"{unit}\" (SI, see models/paper.toml)")
+    value = raw["value"]
+    if "source" in raw:
+        sources[f"{section}.{key}"] = str(raw["source"])
+    if isinstance(value, str):
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise StudyError(f"{where} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise StudyError(f"{where} must be finite, got {value}")
+    if positive and value <= 0:
+        raise StudyError(f"{where} must be > 0, got {value}")
+    if not positive and value < 0:
+        raise StudyError(f"{where} must be >= 0, got {value}")
+    return value
+
+
+def _section(path, data, section, keys, required, sources):
+    table = data.get(section, {})
+    if not isinstance(table, dict):
+        raise StudyError(f"{path}: [{section}] must be a table")
+    unknown = set(table) - set(keys)
+    if unknown:
+        raise StudyError(f"{path}: [{section}] has unknown key(s) {sorted(unknown)}; allowed: {sorted(keys)}")
+    missing = [k for k in keys if k not in table]
+    if required and missing:
+        raise StudyError(f"{path}: [{section}] is missing {missing}")
+    out = {}
+    for key, spec in keys.items():
+        if key in table:
+            unit, positive = spec if isinstance(spec, tuple) else (spec, False)
+            out[key] = _entry(path, section, key, table[key], unit, positive, sources)
+    return out
+
+
+def load_model(path: str | Path | None = None) -> Model:
+    """Read and validate a model file.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        A TOML model file; default ``models/paper.toml``.
+
+    Returns
+    -------
+    Model
+
+    Raises
+    ------
+    StudyError
+        With a one-line message naming the file and the key at fault.
+    """
+    path = Path(path) if path is not None else PAPER_MODEL
+    try:
+        blob = path.read_bytes()
+    except OSError as exc:
+        raise StudyError(f"cannot read model file {path}: {exc.strerror}; pass an existing TOML file to --model") from None
+    try:
+        data = tomllib.loads(blob.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        msg = str(exc).splitlines()[0]
+        raise StudyError(f"{path} is not valid TOML ({msg})") from None
+    spath = str(path)
+    unknown = set(data) - set(SECTIONS)
+    if unknown:
+        raise StudyError(f"{spath}: unknown section(s) {sorted(unknown)}; allowed: {list(SECTIONS)}")
+    if "plant" not in data:
+        raise StudyError(f"{spath}: no [plant] section (Jm, Jl, bm, bl, k, b, Td, Tc)")
+    sources: dict[str, str] = {}
+    plant = PlantParams(**_section(spath, data, "plant", PLANT_KEYS, True, sources))
+    backlash = _section(spath, data, "backlash", BACKLASH_KEYS, False, sources)
+    scenario = _section(spath, data, "scenario", SCENARIO_KEYS, False, sources)
+    num = _section(spath, data, "numerics", NUMERICS_KEYS, False, sources)
+    published = _section(spath, data, "published", PUBLISHED_KEYS, False, sources)
+    bmodel = backlash.get("model", "physical")
+    if bmodel not in BACKLASH_MODELS:
+        raise StudyError(f"{spath}: [backlash] model {bmodel!r} is unknown; use one of {list(BACKLASH_MODELS)}")
+    numerics = Numerics(
+        h=num.get("h", Numerics.h),
+        divergence_bound=num.get("divergence_bound", Numerics.divergence_bound),
+        max_switches_per_step=int(num.get("max_switches_per_step", Numerics.max_switches_per_step)),
+    )
+    meta = data.get("meta", {})
+    return Model(
+        name=str(meta.get("name", path.stem)),
+        path=spath,
+        sha256=hashlib.sha256(blob).hexdigest(),
+        plant=plant,
+        backlash_deg=backlash.get("deg", 1.0),
+        backlash_model=bmodel,
+        r0=scenario.get("r0", 1.0),
+        horizon=scenario.get("horizon", 5.0),
+        numerics=numerics,
+        published=published,
+        ga=dict(data.get("ga", {})),
+        targets=dict(data.get("targets", {})),
+        sources=sources,
+    )
