@@ -7,13 +7,13 @@ The pipeline, one module per stage::
     plant       (CasADi symbolic hybrid closed loop)
     discretise  (exact per-mode maps)      linear (python-control)
     engine      (numba kernels)            casadi_engine (cross-check)
-    simulate    (simulate / evaluate -> Response / DataFrame)
+    simulation  (simulate / evaluate -> Response / DataFrame)
     cli         (backlash-study ...)
 """
 
 from .errors import StudyError
 from .model_spec import Model, PlantParams, load_model
-from .simulate import Response, alpha_rad, evaluate, simulate
+from .simulation import Response, alpha_rad, evaluate, simulate
 
 __all__ = ["Model", "PlantParams", "Response", "StudyError", "alpha_rad", "evaluate", "load_model", "simulate"]
 __version__ = "0.1.0"

@@ -28,11 +28,11 @@ class _Parser(argparse.ArgumentParser):
 def _gains(text: str):
     parts = [p for p in text.replace(" ", "").split(",") if p]
     if len(parts) != 4:
-        raise StudyError(f"--gains needs 4 comma-separated numbers kp,ki,kp1,kd1; got {text!r}")
+        raise argparse.ArgumentTypeError(f"--gains needs 4 comma-separated numbers kp,ki,kp1,kd1; got {text!r}")
     try:
         return tuple(float(p) for p in parts)
     except ValueError:
-        raise StudyError(f"--gains must be numbers kp,ki,kp1,kd1; got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"--gains must be numbers kp,ki,kp1,kd1; got {text!r}") from None
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -93,7 +93,7 @@ def _print_summary(d: dict) -> None:
 def cmd_simulate(args) -> int:
     from . import plotting
     from .model_spec import load_model
-    from .simulate import simulate
+    from .simulation import simulate
 
     model = load_model(args.model)
     kw = dict(variant=args.variant, gains=args.gains, backlash_model=args.backlash_model,

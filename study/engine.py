@@ -38,7 +38,9 @@ DIVERGED, CHATTER, TRUNCATED = 1, 2, 4
 _GL_X = np.array([-0.8611363115940526, -0.3399810435848563, 0.3399810435848563, 0.8611363115940526])
 _GL_W = np.array([0.3478548451374538, 0.6521451548625461, 0.6521451548625461, 0.3478548451374538])
 
-_jit = nb.njit(cache=True, fastmath=False, nogil=True)
+# reassociation lets LLVM overlap the short dot products (deterministic for one build);
+# no finite-math flags, so NaN tests stay valid
+_jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
 
 
 @_jit
@@ -107,9 +109,8 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
     qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
     qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
     qc = m0
-    pts = np.empty(4)
-    pts[0] = 0.0
-    npt = 1
+    r1 = 2.0
+    r2 = 2.0
     if qa != 0.0:
         disc = qb * qb - 4 * qa * qc
         if disc > 0:
@@ -118,45 +119,51 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
             r2 = (-qb + sq) / (2 * qa)
             if r1 > r2:
                 r1, r2 = r2, r1
-            if 0.0 < r1 < 1.0:
-                pts[npt] = r1
-                npt += 1
-            if 0.0 < r2 < 1.0:
-                pts[npt] = r2
-                npt += 1
     elif qb != 0.0:
         r1 = -qc / qb
-        if 0.0 < r1 < 1.0:
-            pts[npt] = r1
-            npt += 1
-    pts[npt] = 1.0
-    npt += 1
+    if not (0.0 < r1 < 1.0):
+        r1, r2 = r2, 2.0
+    if not (0.0 < r1 < 1.0):
+        r1 = 2.0
+    if not (0.0 < r2 < 1.0):
+        r2 = 2.0
+    if r1 >= 1.0:
+        _piece(acc, t0, H, 0.0, 1.0, y0, y1, m0, m1, r0)
+    elif r2 >= 1.0:
+        _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, r1, 1.0, y0, y1, m0, m1, r0)
+    else:
+        _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, r1, r2, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, r2, 1.0, y0, y1, m0, m1, r0)
+
+
+@_jit
+def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, r0):
+    """One monotone piece [sa, sb] of the Hermite cubic: extrema, crossings, integrals."""
     band = 0.02 * r0
-    for p in range(npt - 1):
-        sa = pts[p]
-        sb = pts[p + 1]
-        ya = _herm(sa, y0, y1, m0, m1)
-        yb = _herm(sb, y0, y1, m0, m1)
-        if yb > acc[I_WMAX]:
-            acc[I_WMAX] = yb
-            acc[I_TPEAK] = t0 + sb * H
-        for slot, frac in ((I_T10, 0.1), (I_T90, 0.9)):
-            thr = frac * r0
-            if math.isnan(acc[slot]) and ya < thr <= yb:
-                acc[slot] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1)
-        if abs(r0 - yb) > band:
-            acc[I_TLAST] = t0 + sb * H
-        elif abs(r0 - ya) > band:
-            edge = r0 - band if ya < r0 else r0 + band
-            acc[I_TLAST] = t0 + H * _herm_root(sa, sb, edge, y0, y1, m0, m1)
-        ea = r0 - ya
-        eb = r0 - yb
-        if ea * eb < 0.0:
-            sr = _herm_root(sa, sb, r0, y0, y1, m0, m1)
-            _integrate(acc, t0, H, sa, sr, y0, y1, m0, m1, r0)
-            _integrate(acc, t0, H, sr, sb, y0, y1, m0, m1, r0)
-        else:
-            _integrate(acc, t0, H, sa, sb, y0, y1, m0, m1, r0)
+    ya = _herm(sa, y0, y1, m0, m1)
+    yb = _herm(sb, y0, y1, m0, m1)
+    if yb > acc[I_WMAX]:
+        acc[I_WMAX] = yb
+        acc[I_TPEAK] = t0 + sb * H
+    thr = 0.1 * r0
+    if math.isnan(acc[I_T10]) and ya < thr <= yb:
+        acc[I_T10] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1)
+    thr = 0.9 * r0
+    if math.isnan(acc[I_T90]) and ya < thr <= yb:
+        acc[I_T90] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1)
+    if abs(r0 - yb) > band:
+        acc[I_TLAST] = t0 + sb * H
+    elif abs(r0 - ya) > band:
+        edge = r0 - band if ya < r0 else r0 + band
+        acc[I_TLAST] = t0 + H * _herm_root(sa, sb, edge, y0, y1, m0, m1)
+    if (r0 - ya) * (r0 - yb) < 0.0:
+        sr = _herm_root(sa, sb, r0, y0, y1, m0, m1)
+        _integrate(acc, t0, H, sa, sr, y0, y1, m0, m1, r0)
+        _integrate(acc, t0, H, sr, sb, y0, y1, m0, m1, r0)
+    else:
+        _integrate(acc, t0, H, sa, sb, y0, y1, m0, m1, r0)
 
 
 @_jit

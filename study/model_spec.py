@@ -58,6 +58,7 @@ PUBLISHED_KEYS = {
     "overshoot_limit_pct": "%",
 }
 BACKLASH_MODELS = ("none", "deadzone", "physical")
+STRING_KEYS = {"backlash.model"}
 SECTIONS = ("meta", "plant", "backlash", "scenario", "numerics", "published", "ga", "targets")
 
 
@@ -148,7 +149,7 @@ def _entry(path: str, section: str, key: str, raw: Any, unit: str, positive: boo
     value = raw["value"]
     if "source" in raw:
         sources[f"{section}.{key}"] = str(raw["source"])
-    if isinstance(value, str):
+    if isinstance(value, str) and f"{section}.{key}" in STRING_KEYS:
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise StudyError(f"{where} must be a number, got {value!r}")

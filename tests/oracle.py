@@ -134,6 +134,7 @@ class OracleResult:
     n_steps: int = 0
     nfev: int = 0
     quad_check: dict = field(default_factory=dict)   # ODE-quadrature ise/itse (cross-check)
+    n_interior_events: int = 0         # switches found inside a step whose ends are both valid
     _store: dict = field(default_factory=dict, repr=False)
 
     # -- dense evaluation -------------------------------------------------------
@@ -363,6 +364,7 @@ def simulate_oracle(params: dict, variant: str, gains: tuple, backlash_model: st
     status = "ok"
     h_prev = None
     nfev_total = 0
+    n_interior = 0
     restart = False        # True right after a mode switch
     MIN_DT = 1e-12         # ignore guard roots closer than this to a restart
 
@@ -417,9 +419,12 @@ def simulate_oracle(params: dict, variant: str, gains: tuple, backlash_model: st
                     else:
                         hit = None
                     if hit is not None and (best is None or hit < best[0]):
-                        best = (hit, tgt)
+                        best = (hit, tgt, s_lo < 1.0 and npcheb.chebval(1.0, gco) >= 0.0)
                 if best is not None:
                     event = (t_old + 0.5 * (best[0] + 1.0) * h, best[1])
+                    if best[2]:
+                        n_interior += 1   # guard valid at both ends of the step: a
+                                          # sign-change test on step ends would miss it
             first = False
             # ---- store step
             st_t0.append(t_old); st_h.append(h); st_coef.append(coef); st_mode.append(mode)
@@ -505,6 +510,7 @@ def simulate_oracle(params: dict, variant: str, gains: tuple, backlash_model: st
     return OracleResult(metrics=metrics, switch_times=np.asarray(switch_times),
                         modes=switch_modes, diverged=diverged, status=status, t_end=float(t),
                         n_steps=len(st_t0), nfev=int(nfev_total), quad_check=quad,
+                        n_interior_events=n_interior,
                         _store=store)
 
 

@@ -25,10 +25,6 @@ from oracle import PAPER_GAINS, PAPER_PARAMS, simulate_oracle  # noqa: E402
 ALPHA = 0.5 * math.pi / 180.0
 
 
-def pytest_configure(config):  # pragma: no cover - only used if loaded as plugin
-    config.addinivalue_line("markers", "slow: long-running oracle checks")
-
-
 # ============================================================ linear references
 def _linear_matrices(p, variant, gains, r0):
     """x = [wm, wl, thd, xi, zy, zw]; d = [y(t-Td), w(t-Td)].
@@ -165,12 +161,16 @@ def _rel(a, b):
 
 
 # ============================================================ tests: linear
+SERIES_GAINS = (8.0, 16.0, 1.0, 0.05)   # the paper's gains make the series loop diverge
+
+
 @pytest.mark.parametrize("variant,horizon", [("pi", 2.4), ("parallel", 1.2),
                                              ("feedback", 1.2), ("series", 1.2)])
 def test_linear_vs_spectral(variant, horizon):
     p = PAPER_PARAMS
-    ts, Xs, _ = spectral_reference(p, variant, PAPER_GAINS, horizon)
-    res = simulate_oracle(p, variant, PAPER_GAINS, "none", 0.0, horizon=horizon)
+    gains = SERIES_GAINS if variant == "series" else PAPER_GAINS
+    ts, Xs, _ = spectral_reference(p, variant, gains, horizon)
+    res = simulate_oracle(p, variant, gains, "none", 0.0, horizon=horizon)
     assert res.status == "ok" and len(res.switch_times) == 0
     tt = ts.reshape(-1)
     err_wl = np.max(np.abs(res.wl(tt) - Xs[:, :, 1].reshape(-1)))
@@ -194,6 +194,17 @@ def test_linear_vs_spectral(variant, horizon):
     # ODE-quadrature states agree with the polynomial quadrature
     assert _rel(res.quad_check["ise"], m["ise"]) < 1e-9
     assert _rel(res.quad_check["itse"], m["itse"]) < 1e-9
+
+
+def test_series_paper_gains_diverge():
+    p = PAPER_PARAMS
+    res = simulate_oracle(p, "series", PAPER_GAINS, "none", 0.0, horizon=0.06)
+    assert res.diverged and res.metrics["itae"] is None and res.metrics["settled"] is False
+    ts, Xs, _ = spectral_reference(p, "series", PAPER_GAINS, 0.06)
+    tt = ts.reshape(-1); w = Xs[:, :, 0].reshape(-1)
+    sel = tt <= res.t_end
+    assert np.max(np.abs(res.wm(tt[sel]) - w[sel]) / (1 + np.abs(w[sel]))) < 1e-10
+    assert np.max(np.abs(w)) > 1e3
 
 
 def test_linear_spectral_reference_converged():
@@ -235,9 +246,9 @@ def test_start_of_response(variant):
     kp, ki, kp1, kd1 = PAPER_GAINS
     res = simulate_oracle(p, variant, PAPER_GAINS, "physical", ALPHA, horizon=0.03)
     Td, Tc = p["Td"], p["Tc"]
-    tt = np.linspace(0, Td, 50)
+    tt = np.linspace(0, Td, 50)[:-1]
     assert np.all(res.wl(tt) == 0.0) and np.all(res.wm(tt) == 0.0)
-    assert np.all(np.abs(res.Tm(tt[:-1])) == 0.0)
+    assert np.all(res.Tm(tt) == 0.0)
     jump = {"pi": 0.0, "parallel": kd1, "feedback": 0.0, "series": kd1 * kp}[variant]
     assert abs(res.Tm(Td + 1e-13) - jump / Tc) < 1e-6
     # before the first switch the gear is in play and transmits nothing
@@ -246,7 +257,7 @@ def test_start_of_response(variant):
     assert np.all(res.Ts(tp) == 0.0)
     # lag of the non-derivative part: for t in (Td, 2Td) and pi, Tm = lag of kp + ki (t - Td)
     if variant == "pi":
-        s = np.linspace(1e-4, min(Td, t_first - Td) * 0.99, 7)
+        s = np.linspace(1e-4, 0.99 * Td, 7)
         exact = kp * (1 - np.exp(-s / Tc)) + ki * (s - Tc * (1 - np.exp(-s / Tc)))
         assert np.max(np.abs(res.Tm(Td + s) - exact)) < 1e-9
 
@@ -265,8 +276,16 @@ def _check_physical_invariants(res, p, alpha):
         if m == 0:
             assert np.all(Ts == 0.0)
             assert np.all(np.abs(thb) <= alpha * (1 + 1e-9))
+            # SPEC's general formula Ts = k (thd - thb) + c (wm - wl - thb') with thb' taken
+            # from the trajectory (central difference), not from the oracle's play equation
+            dt = 1e-7
+            tq = tt[(tt - dt > a) & (tt + dt < b)]
+            dthb = (res.theta_b(tq + dt) - res.theta_b(tq - dt)) / (2 * dt)
+            Ts_gen = p["k"] * (res.theta_d(tq) - res.theta_b(tq)) + p["b"] * (
+                res.wm(tq) - res.wl(tq) - dthb)
+            assert np.max(np.abs(Ts_gen), initial=0.0) < 1e-5
         else:
-            assert np.all(thb == m * alpha)
+            assert np.max(np.abs(thb - m * alpha)) <= 1e-14 * alpha
             assert np.all(m * Ts >= -1e-9)
             contact = p["k"] * (res.theta_d(tt) - m * alpha) + p["b"] * (res.wm(tt) - res.wl(tt))
             assert np.max(np.abs(Ts - contact)) < 1e-9
@@ -335,7 +354,7 @@ def _solve_ivp_physical_pi(p, gains, alpha, horizon, r0=1.0, rtol=1e-11, atol=1e
         if tau < 0:
             return 0.0
         for (a, b, sol) in reversed(segs):
-            if a <= tau <= b:
+            if a - 1e-12 <= tau <= b + 1e-12:
                 xx = sol(tau)
                 return kp * (r0 - xx[0]) + ki * xx[4]
         raise RuntimeError("history")

@@ -23,15 +23,12 @@ from . import engine
 from .discretise import discretise
 from .errors import StudyError
 from .linear import loop_matrix
+from .metrics import METRIC_KEYS, from_accumulator
 from .model_spec import Model, load_model
 from .plant import (
     GAIN_NAMES, STATE_NAMES, check_backlash_model, check_variant, controller_rows, param_vector,
 )
 
-METRIC_KEYS = (
-    "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
-    "steady_state_error", "peak_time_s", "stable", "settled",
-)
 PLAY_READINGS = ("total", "half")
 
 
@@ -116,35 +113,14 @@ def _run(model: Model, sc: Scenario, G: np.ndarray, record: bool):
 
 
 def _finalise(acc, flags, nsw, sc: Scenario, stable_lin: bool) -> dict:
-    """SPEC section 7 metrics from the accumulator; ``None`` where undefined."""
-    r0 = sc.r0
+    """SPEC section 7 metrics plus the engine's diagnostics."""
     diverged = bool(flags & engine.DIVERGED)
-    out = {
-        "stable": bool(stable_lin and not diverged),
+    out = from_accumulator(acc, sc.r0, diverged=diverged, stable=stable_lin)
+    out.update({
         "n_switches": int(nsw),
         "diverged": diverged,
         "t_diverged_s": float(acc[engine.I_TDIV]) if diverged else None,
         "chattering": bool(flags & engine.CHATTER),
-    }
-    if diverged:
-        out.update({k: None for k in METRIC_KEYS if k != "stable"})
-        out["settled"] = False
-        return out
-    t10, t90 = acc[engine.I_T10], acc[engine.I_T90]
-    e_end = abs(acc[engine.I_EEND])
-    settled = e_end <= 0.02 * r0
-    tlast = acc[engine.I_TLAST]
-    out.update({
-        "itae": float(acc[engine.I_ITAE]),
-        "iae": float(acc[engine.I_IAE]),
-        "ise": float(acc[engine.I_ISE]),
-        "itse": float(acc[engine.I_ITSE]),
-        "overshoot_pct": float(max(0.0, acc[engine.I_WMAX] - r0) / r0 * 100.0),
-        "rise_time_s": None if (math.isnan(t10) or math.isnan(t90)) else float(t90 - t10),
-        "settling_time_s": (float(tlast) if not math.isnan(tlast) else 0.0) if settled else None,
-        "steady_state_error": float(e_end),
-        "peak_time_s": float(acc[engine.I_TPEAK]),
-        "settled": bool(settled),
     })
     return out
 

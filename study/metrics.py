@@ -1,0 +1,100 @@
+"""The step-response metrics of SPEC section 7, as pure functions.
+
+The engine keeps ``wl`` as a piecewise cubic Hermite curve (values and
+one-sided slopes at each node) and accumulates the metrics on it, exactly for
+that curve: the integrals by 4-point Gauss-Legendre quadrature (exact for a
+cubic times time, squared) on pieces split at every zero of the error, the
+crossings of 10 %, 90 % and the 2 % band and the peak from the cubic's roots
+and critical points. :func:`step_metrics` applies the same accumulator to any
+sampled response with known slopes, so the definitions are tested on
+responses with closed forms.
+
+Example
+-------
+>>> import numpy as np
+>>> t = np.linspace(0, 5, 2001); tau = 0.5
+>>> m = step_metrics(t, 1 - np.exp(-t / tau), np.exp(-t / tau) / tau, r0=1.0)
+>>> float(round(m["rise_time_s"] / (tau * np.log(9)), 6))
+1.0
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import engine
+
+METRIC_KEYS = (
+    "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
+    "steady_state_error", "peak_time_s", "stable", "settled",
+)
+
+
+def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable: bool = True) -> dict:
+    """SPEC section 7 metrics from an engine accumulator; ``None`` where SPEC says null.
+
+    Parameters
+    ----------
+    acc : ndarray
+        The accumulator filled by :func:`study.engine.accumulate`.
+    r0 : float
+        Step amplitude, rad/s.
+    diverged : bool
+        The response was stopped at a divergence: every metric is ``None``.
+    stable : bool
+        The linearised loop's verdict; ``stable`` is it and not ``diverged``.
+    """
+    out = {"stable": bool(stable and not diverged)}
+    if diverged:
+        out.update({k: None for k in METRIC_KEYS if k != "stable"})
+        out["settled"] = False
+        return out
+    t10, t90 = acc[engine.I_T10], acc[engine.I_T90]
+    e_end = abs(acc[engine.I_EEND])
+    settled = e_end <= 0.02 * r0
+    tlast = acc[engine.I_TLAST]
+    out.update({
+        "itae": float(acc[engine.I_ITAE]),
+        "iae": float(acc[engine.I_IAE]),
+        "ise": float(acc[engine.I_ISE]),
+        "itse": float(acc[engine.I_ITSE]),
+        "overshoot_pct": float(max(0.0, acc[engine.I_WMAX] - r0) / r0 * 100.0),
+        "rise_time_s": None if (math.isnan(t10) or math.isnan(t90)) else float(t90 - t10),
+        # last time outside the band; a response that never left it settled at 0
+        "settling_time_s": (0.0 if math.isnan(tlast) else float(tlast)) if settled else None,
+        "steady_state_error": float(e_end),
+        "peak_time_s": float(acc[engine.I_TPEAK]),
+        "settled": bool(settled),
+    })
+    return out
+
+
+def step_metrics(t, wl, dwl, r0: float = 1.0) -> dict:
+    """Metrics of a sampled step response with known slopes.
+
+    Parameters
+    ----------
+    t : array_like
+        Increasing times, s; the horizon is ``t[-1]``. Repeat a time to mark a
+        kink (left slope on the first, right slope on the second sample).
+    wl, dwl : array_like
+        The output (rad/s) and its slope (rad/s^2) at ``t``.
+    r0 : float
+        Step amplitude.
+
+    Returns
+    -------
+    dict
+        The SPEC section 7 keys (``stable`` is True: no loop to judge).
+    """
+    t, wl, dwl = (np.asarray(a, dtype=float) for a in (t, wl, dwl))
+    acc = np.zeros(engine.N_ACC)
+    engine.acc_init(acc)
+    acc[engine.I_WMAX] = wl[0]
+    acc[engine.I_TPEAK] = t[0]
+    for i in range(len(t) - 1):
+        engine.accumulate(acc, t[i], t[i + 1], wl[i], wl[i + 1], dwl[i], dwl[i + 1], r0)
+    acc[engine.I_EEND] = r0 - wl[-1]
+    return from_accumulator(acc, r0)

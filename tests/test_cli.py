@@ -1,0 +1,69 @@
+"""The command line: SPEC JSON, files, and one-line errors with exit status 2."""
+
+import json
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from study.cli import main
+
+SPEC_KEYS = {
+    "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error",
+    "peak_time_s", "stable", "settled", "variant", "backlash_model", "backlash_deg", "horizon_s", "r0", "gains",
+}
+
+
+@pytest.mark.parametrize("variant", ["pi", "parallel", "feedback", "series"])
+@pytest.mark.parametrize("bm", ["none", "deadzone", "physical"])
+def test_simulate_json_has_spec_keys(capsys, variant, bm):
+    rc = main(["simulate", "--variant", variant, "--gains", "48.1875,96.7149,5.9591,0.5060",
+               "--backlash-model", bm, "--backlash-deg", "1", "--horizon", "5", "--json"])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    assert SPEC_KEYS <= set(d)
+    assert set(d["gains"]) == {"kp", "ki", "kp1", "kd1"}
+    assert d["variant"] == variant and d["backlash_model"] == bm and d["horizon_s"] == 5.0
+    if d["stable"]:
+        assert d["itae"] > 0
+    else:
+        assert d["diverged"] or d["itae"] is not None
+
+
+def test_python_m_study_is_the_same_program():
+    out = subprocess.run([sys.executable, "-m", "study", "simulate", "--json", "--horizon", "1"],
+                         capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout)["horizon_s"] == 1.0
+
+
+def test_csv_and_plot(tmp_path, capsys):
+    csv, png = tmp_path / "r.csv", tmp_path / "r.png"
+    assert main(["simulate", "--csv", str(csv), "--plot", str(png)]) == 0
+    df = pd.read_csv(csv)
+    assert {"t", "wm", "wl", "Ts", "Tm", "u", "mode"} <= set(df.columns)
+    assert df["t"].is_monotonic_increasing and df["t"].iloc[-1] == pytest.approx(5.0)
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert [p.name for p in tmp_path.iterdir()] and not list(tmp_path.glob(".*tmp"))
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["simulate", "--variant", "cascade"], "unknown variant 'cascade'"),
+        (["simulate", "--gains", "1,2,3"], "--gains needs 4"),
+        (["simulate", "--gains", "1,-2,3,4"], "gains must be >= 0"),
+        (["simulate", "--gains", "1,nan,3,4"], "gains must be finite"),
+        (["simulate", "--backlash-model", "hysteresis"], "unknown backlash model"),
+        (["simulate", "--horizon", "-1"], "horizon must be > 0"),
+        (["simulate", "--backlash-deg", "inf"], "backlash_deg must be finite"),
+        (["simulate", "--model", "/nonexistent.toml"], "cannot read model file"),
+        (["simulate", "--horizon", "abc"], "invalid float value"),
+        (["simulate", "--csv", "/nonexistent/dir/r.csv"], "does not exist"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(argv, needle):
+    out = subprocess.run([sys.executable, "-m", "study", *argv], capture_output=True, text=True)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr

@@ -1,0 +1,62 @@
+"""The model file loader: the paper's values, and every kind of bad file rejected in one line."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+import study
+from study.model_spec import PAPER_MODEL
+
+PAPER = PAPER_MODEL.read_text()
+
+
+def test_paper_model_holds_table_1_and_table_3(model):
+    p = model.plant
+    assert (p.Jm, p.Jl, p.bm, p.bl, p.k, p.b, p.Td, p.Tc) == (0.4, 5.6, 0.1, 1.0, 3300.0, 1.0, 0.006, 0.004)
+    assert model.published_gains == (48.1875, 96.7149, 5.9591, 0.5060)
+    assert model.published["itae"] == 0.0897 and model.published["overshoot_pct"] == 8.5
+    assert model.backlash_deg == 1.0 and model.backlash_model == "physical"
+    assert all("Table 1" in model.sources[f"plant.{k}"] for k in ("Jm", "Jl", "bm", "bl", "k", "b", "Td", "Tc"))
+
+
+def write(tmp_path, text):
+    f = tmp_path / "drive.toml"
+    f.write_text(text)
+    return f
+
+
+@pytest.mark.parametrize(
+    "change,pattern",
+    [
+        (("Jm = { value = 0.4,", "Jm = { value = -0.4,"), r"\[plant\] Jm must be > 0"),
+        (("Tc = { value = 0.004,", "Tc = { value = 0.0,"), r"\[plant\] Tc must be > 0"),
+        (("k = { value = 3300.0,", "k = { value = nan,"), r"\[plant\] k must be finite"),
+        (("Jl = { value = 5.6,", "Jl = { value = \"heavy\","), r"\[plant\] Jl must be a number"),
+        (('unit = "kg*m^2", source = "Table 1, motor', 'unit = "g*cm^2", source = "Table 1, motor'), r"expected \"kg\*m\^2\""),
+        (("[plant]\n", "[plant]\nfriction = { value = 1.0, unit = \"N*m\" }\n"), r"unknown key\(s\) \['friction'\]"),
+        (("[scenario]", "[scenaro]"), r"unknown section\(s\) \['scenaro'\]"),
+        (("Td = { value = 0.006, unit = \"s\", source = \"Table 1, actuator transport delay (6 ms)\" }\n", ""), r"missing \['Td'\]"),
+        (("[plant]\n", "[plant\n"), r"not valid TOML"),
+    ],
+)
+def test_bad_model_files_are_rejected_naming_file_and_key(tmp_path, change, pattern):
+    f = write(tmp_path, PAPER.replace(*change, 1))
+    with pytest.raises(study.StudyError, match=pattern) as exc:
+        study.load_model(f)
+    msg = str(exc.value)
+    assert "\n" not in msg and str(f) in msg
+
+
+def test_missing_file_message():
+    with pytest.raises(study.StudyError, match="cannot read model file"):
+        study.load_model(Path("/nonexistent/drive.toml"))
+
+
+def test_a_users_drive_is_another_file(tmp_path):
+    f = write(tmp_path, re.sub(r"Jl = \{ value = 5.6", "Jl = { value = 2.0", PAPER))
+    m = study.load_model(f)
+    assert m.plant.Jl == 2.0 and m.sha256 != study.load_model().sha256
+    r1 = study.simulate(m, "pi", backlash_model="none")
+    r0 = study.simulate(None, "pi", backlash_model="none")
+    assert r1.metrics["itae"] != r0.metrics["itae"]
