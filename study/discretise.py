@@ -119,6 +119,10 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
         M[n + 4:n + 8, n + 4:n + 8] = shift
         M[:n, n + 8] = mm.e * r0 + mm.f0
         E = scipy.linalg.expm(M * h)
+        # a state held constant in this mode (theta_b in contact) stays bit-exact
+        for i in np.flatnonzero(~M.any(axis=1)):
+            E[i] = 0.0
+            E[i, i] = 1.0
         out["Phi"][s] = E[:n, :n]
         out["GamH"][s, :, 0:4] = E[:n, n:n + 4] @ HERMITE
         out["GamH"][s, :, 4:8] = E[:n, n + 4:n + 8] @ HERMITE

@@ -32,9 +32,11 @@ def _contact(plant, variant, gains):
 
 @lru_cache(maxsize=16)
 def _pade_ss(Td: float, order: int):
-    num, den = ct.pade(Td, order)
+    # realise the approximant of a unit delay, then scale time: the coefficients of
+    # exp(-Td s) itself span many decades and their realisation is ill-conditioned
+    num, den = ct.pade(1.0, order)
     sys = ct.tf2ss(ct.tf(num, den))
-    return sys.A, sys.B, sys.C, sys.D
+    return sys.A / Td, sys.B / Td, sys.C, sys.D
 
 
 def loop_statespace(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> ct.StateSpace:

@@ -25,6 +25,15 @@ from oracle import PAPER_GAINS, PAPER_PARAMS, simulate_oracle  # noqa: E402
 ALPHA = 0.5 * math.pi / 180.0
 
 
+@pytest.fixture(autouse=True)
+def _slow_gate(request):
+    """Tests marked slow run only with `-m slow` (or any -m naming slow) or ORACLE_SLOW=1."""
+    if request.node.get_closest_marker("slow"):
+        mexpr = request.config.getoption("markexpr", "") or ""
+        if "slow" not in mexpr and not os.environ.get("ORACLE_SLOW"):
+            pytest.skip("slow oracle check: run with -m slow or ORACLE_SLOW=1")
+
+
 # ============================================================ linear references
 def _linear_matrices(p, variant, gains, r0):
     """x = [wm, wl, thd, xi, zy, zw]; d = [y(t-Td), w(t-Td)].
@@ -73,7 +82,7 @@ def _cheb_D(N):
     return D, x
 
 
-def spectral_reference(p, variant, gains, horizon, r0=1.0, N=28):
+def spectral_reference(p, variant, gains, horizon, r0=1.0, N=28, with_delayed=False):
     """Returns (t_nodes (n_int, N+1), X (n_int, N+1, 6), x_cheb) ; nodes ordered by x = cos(pi j/N)
     i.e. t descending within an interval (index N = left end)."""
     A, B, f, Cy, cy, kd = _linear_matrices(p, variant, gains, r0)
@@ -87,6 +96,7 @@ def spectral_reference(p, variant, gains, horizon, r0=1.0, N=28):
     M[N * m:(N + 1) * m, N * m:(N + 1) * m] = np.eye(m)
     lu = lu_factor(M)
     Xs = np.zeros((n_int, N + 1, m)); ts = np.zeros((n_int, N + 1))
+    Ds = np.zeros((n_int, N + 1, 2))
     x0 = np.zeros(m)
     d_prev = np.zeros((N + 1, 2))          # history before t = 0 is zero
     for n in range(n_int):
@@ -96,8 +106,11 @@ def spectral_reference(p, variant, gains, horizon, r0=1.0, N=28):
         rhs[N * m:] = x0
         X = lu_solve(lu, rhs).reshape(N + 1, m)
         Xs[n] = X
+        Ds[n] = d_prev
         d_prev = X @ Cy.T + cy             # y, w on this interval (t >= 0: e = r0 - wm)
         x0 = X[0].copy()
+    if with_delayed:
+        return ts, Xs, x, Ds, kd
     return ts, Xs, x
 
 
@@ -169,7 +182,7 @@ SERIES_GAINS = (8.0, 16.0, 1.0, 0.05)   # the paper's gains make the series loop
 def test_linear_vs_spectral(variant, horizon):
     p = PAPER_PARAMS
     gains = SERIES_GAINS if variant == "series" else PAPER_GAINS
-    ts, Xs, _ = spectral_reference(p, variant, gains, horizon)
+    ts, Xs, _, Ds, kd = spectral_reference(p, variant, gains, horizon, with_delayed=True)
     res = simulate_oracle(p, variant, gains, "none", 0.0, horizon=horizon)
     assert res.status == "ok" and len(res.switch_times) == 0
     tt = ts.reshape(-1)
@@ -180,6 +193,10 @@ def test_linear_vs_spectral(variant, horizon):
     # transmitted torque (no backlash): k thd + c (wm - wl)
     Ts_ref = p["k"] * Xs[:, :, 2] + p["b"] * (Xs[:, :, 0] - Xs[:, :, 1])
     assert np.max(np.abs(res.Ts(tt) - Ts_ref.reshape(-1))) < 1e-7
+    # motor torque Tm = z_y + kd (w(t - Td) - z_w)/Tc, interior collocation nodes only
+    Tm_ref = Xs[:, 1:-1, 4] + kd * (Ds[:, 1:-1, 1] - Xs[:, 1:-1, 5]) / p["Tc"]
+    Tm_o = res.Tm(ts[:, 1:-1].reshape(-1))
+    assert np.max(np.abs(Tm_o - Tm_ref.reshape(-1))) < 1e-7 * max(1.0, np.max(np.abs(Tm_ref)))
     ref = _piecewise_metrics(ts, Xs[:, :, 1], 1.0, horizon)
     m = res.metrics
     for key in ("itae", "iae", "ise", "itse"):
@@ -316,6 +333,28 @@ def test_physical_invariants_tiny_play_both_sides():
     res = simulate_oracle(p, "pi", PAPER_GAINS, "physical", a, horizon=0.8)
     assert -1 in res.modes and 1 in res.modes
     _check_physical_invariants(res, p, a)
+
+
+def test_short_same_side_excursion_is_found():
+    """Near-grazing separation: the gear leaves the +alpha flank for ~7 us and comes back.
+    The excursion lies inside one integrator step (guard valid at both step ends), which a
+    sign-change test on step ends misses; the polynomial root scan must find it at any
+    max_step."""
+    p = PAPER_PARAMS
+    g = (43.00677299499512, 96.7149, 0.0, 0.0)
+    a = 0.25 * math.pi / 180
+    r1 = simulate_oracle(p, "pi", g, "physical", a, horizon=0.62, max_step=6e-3)
+    r2 = simulate_oracle(p, "pi", g, "physical", a, horizon=0.62, max_step=2e-4)
+    for r in (r1, r2):
+        assert r.modes == [1, 0, 1, 0]
+        assert 1e-6 < r.switch_times[2] - r.switch_times[1] < 2e-5
+    assert r1.n_interior_events >= 1
+    # separation times are well conditioned; the grazing re-contact time is not (~1e-8 s)
+    assert abs(r1.switch_times[1] - r2.switch_times[1]) < 1e-9
+    assert abs(r1.switch_times[2] - r2.switch_times[2]) < 1e-7
+    assert abs(r1.switch_times[3] - r2.switch_times[3]) < 1e-9
+    assert _rel(r1.metrics["itae"], r2.metrics["itae"]) < 1e-11
+    _check_physical_invariants(r2, p, a)
 
 
 def test_deadzone_modes():

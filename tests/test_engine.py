@@ -1,0 +1,83 @@
+"""Properties of the exact engine that need no oracle."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import study
+from study.model_spec import Numerics
+
+PAPER_GAINS = study.load_model().published_gains
+
+
+def test_inside_the_play_the_physical_model_transmits_no_torque(model):
+    r = study.simulate(model, "pi", PAPER_GAINS, "physical")
+    inside = r.mode == 0
+    assert inside.sum() > 100 and r.metrics["n_switches"] > 2
+    assert np.all(r.Ts[inside] == 0.0)
+    assert np.all(np.abs(r.theta_b[inside]) <= r.params["alpha_rad"] * (1 + 1e-12))
+    assert np.all(r.theta_b[r.mode == 1] == r.params["alpha_rad"])
+
+
+def test_switch_log_matches_trajectory(model):
+    r = study.simulate(model, "pi", PAPER_GAINS, "deadzone")
+    assert len(r.switch_times) == r.metrics["n_switches"]
+    assert np.all(np.diff(r.switch_times) > 0)
+    assert set(r.switch_modes) <= {-1, 0, 1}
+    # deadzone switches are where |theta_d| crosses alpha
+    a = r.params["alpha_rad"]
+    at = np.isin(r.t, r.switch_times)
+    assert np.allclose(np.abs(r.theta_d[at]), a, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("variant", ["pi", "parallel", "feedback"])
+@pytest.mark.parametrize("bm", ["deadzone", "physical"])
+def test_a_vanishing_play_agrees_with_no_backlash(model, variant, bm):
+    r0 = study.simulate(model, variant, PAPER_GAINS, "none")
+    r1 = study.simulate(model, variant, PAPER_GAINS, bm, backlash_deg=1e-9)
+    for k in ("itae", "iae", "ise", "itse"):
+        assert r1.metrics[k] == pytest.approx(r0.metrics[k], rel=1e-6)
+    assert r1.metrics["overshoot_pct"] == pytest.approx(r0.metrics["overshoot_pct"], abs=1e-4)
+
+
+def test_population_equals_single_runs_bit_for_bit(model):
+    rng = np.random.default_rng(1)
+    G = np.array(PAPER_GAINS) * rng.uniform(0.7, 1.3, size=(12, 4))
+    df = study.evaluate(model, "pi", G, "physical")
+    for i in (0, 5, 11):
+        m = study.simulate(model, "pi", G[i], "physical").metrics
+        for k in ("itae", "overshoot_pct", "rise_time_s", "n_switches"):
+            assert df[k].iloc[i] == m[k] or (m[k] is None and np.isnan(df[k].iloc[i]))
+    # order of the population does not change any row
+    df2 = study.evaluate(model, "pi", G[::-1], "physical")
+    assert np.array_equal(df["itae"].to_numpy(), df2["itae"].to_numpy()[::-1], equal_nan=True)
+
+
+def test_step_refinement_converges(model):
+    ref = study.simulate(dataclasses.replace(model, numerics=Numerics(h=0.0001)), "pi", PAPER_GAINS, "physical")
+    r = study.simulate(model, "pi", PAPER_GAINS, "physical")
+    assert r.metrics["n_switches"] == ref.metrics["n_switches"]
+    assert r.metrics["itae"] == pytest.approx(ref.metrics["itae"], rel=1e-6)
+
+
+def test_h_must_divide_the_delay(model):
+    bad = dataclasses.replace(model, numerics=Numerics(h=0.0007))
+    with pytest.raises(study.StudyError, match="does not divide the delay"):
+        study.simulate(bad, "pi", PAPER_GAINS, "physical")
+
+
+def test_unstable_gains_in_a_population_get_nan_metrics_not_errors(model):
+    G = np.array([PAPER_GAINS, [500.0, 5000.0, 50.0, 5.0], [0.0, 0.0, 0.0, 0.0]])
+    df = study.evaluate(model, "parallel", G, "physical")
+    assert df["stable"].tolist()[0] and not df["stable"].tolist()[1]
+    assert np.isnan(df["itae"].iloc[1]) and bool(df["diverged"].iloc[1])
+    # zero gains: no torque, the load never moves, every integral is finite
+    assert df["itae"].iloc[2] == pytest.approx(12.5, rel=1e-12)
+
+
+def test_partial_last_step_and_other_amplitudes(model):
+    r = study.simulate(model, "pi", PAPER_GAINS, "physical", horizon=1.23456)
+    assert r.t[-1] == pytest.approx(1.23456, abs=1e-15)
+    r2 = study.simulate(model, "pi", PAPER_GAINS, "physical", r0=2.0)
+    assert r2.params["r0"] == 2.0 and r2.metrics["itae"] != 2 * study.simulate(model).metrics["itae"]

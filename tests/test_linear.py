@@ -1,0 +1,58 @@
+"""Linearisation: python-control's view of the contact-mode loop agrees with the engine."""
+
+import control as ct
+import numpy as np
+import pytest
+
+import study
+from study import linear
+
+PAPER_GAINS = study.load_model().published_gains
+
+STABLE_VARIANTS = ["pi", "parallel", "feedback"]
+
+
+@pytest.mark.parametrize("variant", STABLE_VARIANTS)
+def test_no_backlash_matches_python_control_step_response(model, variant):
+    r = study.simulate(model, variant, PAPER_GAINS, "none")
+    sys = linear.loop_statespace(model.plant, variant, PAPER_GAINS, pade_order=7)
+    wl = np.asarray(ct.step_response(sys, T=r.t).outputs[0]).ravel()
+    d = np.abs(wl - r.wl)
+    # the Pade approximant passes part of the step at t = 0 instead of Td (its
+    # feedthrough), most visibly through the derivative paths; once that has
+    # decayed the exact delay and the Pade(7) loop agree to the engine's accuracy
+    assert d.max() < 5e-6
+    assert d[r.t > 0.05].max() < 2e-8
+
+
+@pytest.mark.parametrize("variant", ["pi", "parallel", "feedback", "series"])
+def test_direct_loop_matrix_has_python_controls_poles(model, variant):
+    gains = np.array(PAPER_GAINS) * [1.1, 0.9, 1.2, 0.8]
+    p1 = np.sort_complex(linear.loop_statespace(model.plant, variant, gains).poles())
+    p2 = np.sort_complex(linear.poles(model.plant, variant, gains))
+    assert np.allclose(p1, p2, rtol=1e-8, atol=1e-8)
+
+
+@pytest.mark.parametrize("variant", STABLE_VARIANTS)
+def test_slowest_simulated_decay_is_the_rightmost_pole(model, variant):
+    p = linear.poles(model.plant, variant, PAPER_GAINS)
+    right = p[np.argmax(p.real)]
+    assert abs(right.imag) < 1e-9  # real: a clean exponential tail
+    r = study.simulate(model, variant, PAPER_GAINS, "none", horizon=8)
+    sel = (r.t > 4) & (r.t < 7)
+    slope = np.polyfit(r.t[sel], np.log(np.abs(1 - r.wl[sel])), 1)[0]
+    assert slope == pytest.approx(right.real, rel=1e-4)
+
+
+def test_series_with_paper_gains_is_unstable_and_reported_quickly(model):
+    assert not linear.is_stable(model.plant, "series", PAPER_GAINS)
+    for bm in ("none", "deadzone", "physical"):
+        r = study.simulate(model, "series", PAPER_GAINS, bm)
+        assert r.metrics["stable"] is False and r.metrics["diverged"]
+        assert r.metrics["t_diverged_s"] < 0.5 and r.metrics["itae"] is None
+
+
+def test_margins_are_finite_for_the_paper_gains(model):
+    m = linear.margins(model.plant, "pi", PAPER_GAINS)
+    assert m["phase_margin_deg"] > 0 and m["gain_margin_db"] > 0
+    assert 0 < m["delay_margin_s"] < 0.01
