@@ -1,11 +1,14 @@
 """Linearisation: python-control's view of the contact-mode loop agrees with the engine."""
 
+import dataclasses
+
 import control as ct
 import numpy as np
 import pytest
 
 import study
 from study import linear
+from study.model_spec import Numerics
 
 PAPER_GAINS = study.load_model().published_gains
 
@@ -22,7 +25,16 @@ def test_no_backlash_matches_python_control_step_response(model, variant):
     # feedthrough), most visibly through the derivative paths; once that has
     # decayed the exact delay and the Pade(7) loop agree to the engine's accuracy
     assert d.max() < 5e-6
-    assert d[r.t > 0.05].max() < 2e-8
+    # engine at h = 0.5 ms: the Hermite pieces of the delayed signals, O(h^4)
+    assert d[r.t > 0.05].max() < 1e-7
+
+
+def test_no_backlash_agreement_tightens_with_the_step(model):
+    fine = dataclasses.replace(model, numerics=Numerics(h=1e-4))
+    r = study.simulate(fine, "parallel", PAPER_GAINS, "none")
+    sys = linear.loop_statespace(model.plant, "parallel", PAPER_GAINS, pade_order=7)
+    wl = np.asarray(ct.step_response(sys, T=r.t).outputs[0]).ravel()
+    assert np.abs(wl - r.wl)[r.t > 0.05].max() < 1e-9
 
 
 @pytest.mark.parametrize("variant", ["pi", "parallel", "feedback", "series"])
