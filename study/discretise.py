@@ -27,12 +27,25 @@ import scipy.linalg
 from .errors import StudyError
 from .plant import N_STATES, mode_matrices
 
-N_AUG = N_STATES + 8 + 1  # state, two cubic inputs, constant
+NC = 6  # quintic: coefficients per delayed signal
+N_AUG = N_STATES + 2 * NC + 1  # state, two quintic inputs, constant
 MAX_GUARDS = 2
-# Hermite data (f0, h f0', f1, h f1') -> cubic coefficients c0..c3 in s = tau/h
-HERMITE = np.array(
-    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-3.0, -2.0, 3.0, -1.0], [2.0, 1.0, -2.0, 1.0]]
-)
+
+
+def _hermite5() -> np.ndarray:
+    """Hermite data (f0, h f0', h^2 f0'', f1, h f1', h^2 f1'') -> coefficients of p(s), s = tau/h."""
+    V = np.zeros((6, 6))
+    for j in range(6):
+        V[0, j] = 1.0 if j == 0 else 0.0
+        V[1, j] = 1.0 if j == 1 else 0.0
+        V[2, j] = 2.0 if j == 2 else 0.0
+        V[3, j] = 1.0
+        V[4, j] = j
+        V[5, j] = j * (j - 1)
+    return np.linalg.inv(V)
+
+
+HERMITE5 = _hermite5()
 
 
 @dataclass(frozen=True)
@@ -48,19 +61,20 @@ class Discretisation:
     r0: float
     valid: np.ndarray  # (3,) bool
     Phi: np.ndarray  # (3, 6, 6)
-    GamH: np.ndarray  # (3, 6, 8) acting on (a0, h a0', a1, h a1', b0, h b0', b1, h b1')
+    GamH: np.ndarray  # (3, 6, 12) acting on the Hermite data of a, then of b
+    H5: np.ndarray  # (6, 6) Hermite data -> quintic coefficients
     aff: np.ndarray  # (3, 6)
     A: np.ndarray  # (3, 6, 6)
     B: np.ndarray  # (3, 6, 2)
     c: np.ndarray  # (3, 6)  e r0 + f0
-    Mh: np.ndarray  # (3, 15, 15)  M h
+    Mh: np.ndarray  # (3, 19, 19)  M h
     K: np.ndarray  # (3,) Taylor degree
     ng: np.ndarray  # (3,) number of guards
     G: np.ndarray  # (3, 2, 6)
     g0: np.ndarray  # (3, 2)
     target: np.ndarray  # (3, 2) slot of the mode entered
     reset: np.ndarray  # (3, 2) theta_b on entry, NaN for none
-    GT: np.ndarray  # (3, 2, Kmax + 1, 15) guard rows times (M h)^k / k!
+    GT: np.ndarray  # (3, 2, Kmax + 1, 19) guard rows times (M h)^k / k!
     Ts_row: np.ndarray  # (3, 6)
     Ts0: np.ndarray  # (3,)
 
@@ -97,7 +111,7 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
     out = {
         name: np.zeros(shape)
         for name, shape in {
-            "Phi": (3, n, n), "GamH": (3, n, 8), "aff": (3, n), "A": (3, n, n), "B": (3, n, 2),
+            "Phi": (3, n, n), "GamH": (3, n, 2 * NC), "aff": (3, n), "A": (3, n, n), "B": (3, n, 2),
             "c": (3, n), "Mh": (3, N_AUG, N_AUG), "G": (3, MAX_GUARDS, n), "g0": (3, MAX_GUARDS),
             "reset": (3, MAX_GUARDS), "Ts_row": (3, n), "Ts0": (3,),
         }.items()
@@ -106,27 +120,28 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
     K = np.zeros(3, np.int64)
     ng = np.zeros(3, np.int64)
     target = np.zeros((3, MAX_GUARDS), np.int64)
-    shift = np.diag([1.0, 2.0, 3.0], 1) / h  # d/dtau of the moving cubic coefficients
+    shift = np.diag(np.arange(1.0, NC), 1) / h  # d/dtau of the moving polynomial coefficients
+    ia, ib, ic = n, n + NC, n + 2 * NC
     rows = {}
     for mode, mm in mats.items():
         s = mode + 1
         valid[s] = True
         M = np.zeros((N_AUG, N_AUG))
         M[:n, :n] = mm.A
-        M[:n, n] = mm.B[:, 0]
-        M[:n, n + 4] = mm.B[:, 1]
-        M[n:n + 4, n:n + 4] = shift
-        M[n + 4:n + 8, n + 4:n + 8] = shift
-        M[:n, n + 8] = mm.e * r0 + mm.f0
+        M[:n, ia] = mm.B[:, 0]
+        M[:n, ib] = mm.B[:, 1]
+        M[ia:ib, ia:ib] = shift
+        M[ib:ic, ib:ic] = shift
+        M[:n, ic] = mm.e * r0 + mm.f0
         E = scipy.linalg.expm(M * h)
         # a state held constant in this mode (theta_b in contact) stays bit-exact
         for i in np.flatnonzero(~M.any(axis=1)):
             E[i] = 0.0
             E[i, i] = 1.0
         out["Phi"][s] = E[:n, :n]
-        out["GamH"][s, :, 0:4] = E[:n, n:n + 4] @ HERMITE
-        out["GamH"][s, :, 4:8] = E[:n, n + 4:n + 8] @ HERMITE
-        out["aff"][s] = E[:n, n + 8]
+        out["GamH"][s, :, 0:NC] = E[:n, ia:ib] @ HERMITE5
+        out["GamH"][s, :, NC:2 * NC] = E[:n, ib:ic] @ HERMITE5
+        out["aff"][s] = E[:n, ic]
         out["A"][s], out["B"][s], out["c"][s] = mm.A, mm.B, mm.e * r0 + mm.f0
         out["Mh"][s] = M * h
         K[s] = _taylor_degree(M * h)
@@ -143,11 +158,11 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
         for i in range(ng[s]):
             row = np.zeros(N_AUG)
             row[:n] = out["G"][s, i]
-            row[n + 8] = out["g0"][s, i]
+            row[n + 2 * NC] = out["g0"][s, i]
             for kk in range(K[s] + 1):
                 GT[s, i, kk] = row
                 row = row @ Mh / (kk + 1)
-    return Discretisation(h=h, m=m, r0=r0, valid=valid, K=K, ng=ng, target=target, GT=GT, **out)
+    return Discretisation(h=h, m=m, r0=r0, valid=valid, K=K, ng=ng, target=target, GT=GT, H5=HERMITE5, **out)
 
 
 def discretise(params: np.ndarray, backlash_model: str, h: float, r0: float) -> Discretisation:

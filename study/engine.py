@@ -40,6 +40,14 @@ _GL_W = np.array([0.3478548451374538, 0.6521451548625461, 0.6521451548625461, 0.
 
 # reassociation lets LLVM overlap the short dot products (deterministic for one build);
 # no finite-math flags, so NaN tests stay valid
+def _basis(sv):
+    s2, s3 = sv * sv, sv * sv * sv
+    return np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + sv, -2 * s3 + 3 * s2, s3 - s2])
+
+
+_GL_S = 0.5 + 0.5 * _GL_X  # nodes on [0, 1]
+_GL_B = np.stack([_basis(sv) for sv in _GL_S])  # (4 nodes, 4 Hermite basis values)
+
 _jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
 
 
@@ -109,6 +117,34 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
     qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
     qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
     qc = m0
+    monotone = m0 * m1 > 0.0
+    if monotone and qa != 0.0:
+        sv = -qb / (2 * qa)
+        if 0.0 < sv < 1.0 and (qa * sv * sv + qb * sv + qc) * m0 <= 0.0:
+            monotone = False
+    if monotone:
+        # the common case: one monotone piece; nothing to locate unless a level lies between the ends
+        e0 = r0 - y0
+        e1 = r0 - y1
+        band = 0.02 * r0
+        quiet = (e0 * e1 > 0.0 and (abs(e0) > band) == (abs(e1) > band)
+                 and not (y0 < 0.1 * r0 <= y1) and not (y0 < 0.9 * r0 <= y1))
+        if quiet:
+            if y1 > acc[I_WMAX]:
+                acc[I_WMAX] = y1
+                acc[I_TPEAK] = t1
+            if abs(e1) > band:
+                acc[I_TLAST] = t1
+            for i in range(4):
+                w = _GL_W[i] * 0.5 * H
+                t = t0 + _GL_S[i] * H
+                e = r0 - (_GL_B[i, 0] * y0 + _GL_B[i, 1] * m0 + _GL_B[i, 2] * y1 + _GL_B[i, 3] * m1)
+                ae = abs(e)
+                acc[I_ITAE] += w * t * ae
+                acc[I_IAE] += w * ae
+                acc[I_ISE] += w * e * e
+                acc[I_ITSE] += w * t * e * e
+            return
     r1 = 2.0
     r2 = 2.0
     if qa != 0.0:
@@ -264,7 +300,8 @@ def _first_crossing(coef, K, dmax, eps):
 
 @_jit
 def _deriv(A, B, c, s, x, u0, u1, out):
-    n = x.shape[0]
+    """out = dx/dt in mode slot s; x may be the augmented state (first 6 entries used)."""
+    n = 6
     for i in range(n):
         acc = c[s, i] + B[s, i, 0] * u0 + B[s, i, 1] * u1
         for j in range(n):
@@ -281,8 +318,55 @@ def _dot6(row, x):
 
 
 @_jit
+def _gdot(G, s, gi, x):
+    """Row ``G[s, gi]`` times ``x`` without taking a slice (slices cost a refcount)."""
+    acc = 0.0
+    for j in range(6):
+        acc += G[s, gi, j] * x[j]
+    return acc
+
+
+@_jit
+def _rdot(R, s, x):
+    acc = 0.0
+    for j in range(6):
+        acc += R[s, j] * x[j]
+    return acc
+
+
+# layout of the augmented state z (see study.discretise): x, the two quintic inputs, 1
+NC = 6  # coefficients per delayed signal
+IA = 6
+IB = 6 + NC
+NZ = 6 + 2 * NC + 1
+# register columns per grid point: value, slope h*f' (left, right), curvature h^2 f'' (left, right)
+RV, RFL, RFR, RSL, RSR = range(5)
+
+
+@_jit
+def _hermite5(d, o, H5, z, zo):
+    """Quintic coefficients from Hermite data d[o:o+6] = (f0, F0, S0, f1, F1, S1) into z[zo:zo+6]."""
+    for i in range(6):
+        v = 0.0
+        for jj in range(6):
+            v += H5[i, jj] * d[o + jj]
+        z[zo + i] = v
+
+
+@_jit
+def _end_slopes(A, B, c, s, x, u0, u1, du0, du1, xd, xdd):
+    """x' and x'' at a point where the inputs are (u0, u1) with slopes (du0, du1)."""
+    _deriv(A, B, c, s, x, u0, u1, xd)
+    for i in range(6):
+        v = B[s, i, 0] * du0 + B[s, i, 1] * du1
+        for jj in range(6):
+            v += A[s, i, jj] * xd[jj]
+        xdd[i] = v
+
+
+@_jit
 def run_lane(
-    Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0,
+    Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
     h, m, r0, n_steps, t_end, slot0, bound, cap,
     Ca, Da, Cb, Db, Tc,
     acc, sw_t, sw_mode, record, rec_t, rec_x, rec_mode, rec_Ts, rec_Tm, rec_u,
@@ -293,21 +377,20 @@ def run_lane(
     ``record`` is true (their length caps what is kept).
     """
     n = 6
+    h2 = h * h
     x = np.zeros(n)
     xn = np.zeros(n)
     xd = np.zeros(n)
+    xdd = np.zeros(n)
     xdR = np.zeros(n)
-    z = np.zeros(15)
-    z2 = np.zeros(15)
-    tmp = np.zeros(15)
+    xddR = np.zeros(n)
+    z = np.zeros(NZ)
+    z2 = np.zeros(NZ)
+    tmp = np.zeros(NZ)
     coef = np.zeros(GT.shape[2])
-    data = np.zeros(8)
-    ra = np.zeros(n_steps + 2)
-    rb = np.zeros(n_steps + 2)
-    rdaL = np.zeros(n_steps + 2)
-    rdaR = np.zeros(n_steps + 2)
-    rdbL = np.zeros(n_steps + 2)
-    rdbR = np.zeros(n_steps + 2)
+    data = np.zeros(2 * NC)
+    ra = np.zeros((n_steps + 2, 5))
+    rb = np.zeros((n_steps + 2, 5))
     acc_init(acc)
     acc[I_WMAX] = 0.0
     acc[I_TPEAK] = 0.0
@@ -320,23 +403,23 @@ def run_lane(
     Dar = Da * r0
     Dbr = Db * r0
     # t = 0+: the error has stepped, the delayed signals are still zero
-    _deriv(A, B, c, s, x, 0.0, 0.0, xd)
-    ra[0] = _dot6(Ca, x) + Dar
-    rb[0] = _dot6(Cb, x) + Dbr
-    rdaR[0] = h * _dot6(Ca, xd)
-    rdbR[0] = h * _dot6(Cb, xd)
-    for i in range(n):
-        xdR[i] = xd[i]
+    _end_slopes(A, B, c, s, x, 0.0, 0.0, 0.0, 0.0, xdR, xddR)
+    ra[0, RV] = _dot6(Ca, x) + Dar
+    rb[0, RV] = _dot6(Cb, x) + Dbr
+    ra[0, RFR] = h * _dot6(Ca, xdR)
+    rb[0, RFR] = h * _dot6(Cb, xdR)
+    ra[0, RSR] = h2 * _dot6(Ca, xddR)
+    rb[0, RSR] = h2 * _dot6(Cb, xddR)
     t_prev = 0.0
     y_prev = x[1]
-    dy_prev = xd[1]
+    dy_prev = xdR[1]
     if record:
         rec_t[0] = 0.0
         rec_x[0, :] = x
         rec_mode[0] = s - 1
-        rec_Ts[0] = _dot6(Ts_row[s], x) + Ts0[s]
+        rec_Ts[0] = _rdot(Ts_row, s, x) + Ts0[s]
         rec_Tm[0] = x[5]
-        rec_u[0] = ra[0] + rb[0] + Tc * rdbR[0] / h
+        rec_u[0] = ra[0, RV] + rb[0, RV] + Tc * rb[0, RFR] / h
         nrec = 1
     for k in range(n_steps):
         tk = k * h
@@ -344,37 +427,46 @@ def run_lane(
         if k == n_steps - 1:
             dmax = (t_end - tk) / h
         j = k - m
-        if j >= 0:
-            data[0] = ra[j]
-            data[1] = rdaR[j]
-            data[2] = ra[j + 1]
-            data[3] = rdaL[j + 1]
-            data[4] = rb[j]
-            data[5] = rdbR[j]
-            data[6] = rb[j + 1]
-            data[7] = rdbL[j + 1]
+        if j >= 0:  # the delayed interval [t_j, t_j+1]: right data at its start, left at its end
+            data[0] = ra[j, RV]
+            data[1] = ra[j, RFR]
+            data[2] = ra[j, RSR]
+            data[3] = ra[j + 1, RV]
+            data[4] = ra[j + 1, RFL]
+            data[5] = ra[j + 1, RSL]
+            data[6] = rb[j, RV]
+            data[7] = rb[j, RFR]
+            data[8] = rb[j, RSR]
+            data[9] = rb[j + 1, RV]
+            data[10] = rb[j + 1, RFL]
+            data[11] = rb[j + 1, RSL]
         else:
-            for i in range(8):
+            for i in range(2 * NC):
                 data[i] = 0.0
+        # inputs and their slopes at the step's end (left limits)
+        u0e = data[3]
+        u1e = data[9]
+        du0e = data[4] / h
+        du1e = data[10] / h
         slow = dmax < 1.0
         if not slow:
             for i in range(n):
                 v = aff[s, i]
                 for jj in range(n):
                     v += Phi[s, i, jj] * x[jj]
-                for jj in range(8):
+                for jj in range(2 * NC):
                     v += GamH[s, i, jj] * data[jj]
                 xn[i] = v
-            _deriv(A, B, c, s, xn, data[2], data[6], xd)
+            _deriv(A, B, c, s, xn, u0e, u1e, xd)
             for gi in range(ng[s]):
-                ge = _dot6(G[s, gi], xn) + g0[s, gi]
+                ge = _gdot(G, s, gi, xn) + g0[s, gi]
                 if ge >= 0.0:
                     slow = True
                     break
-                gde = _dot6(G[s, gi], xd)
-                gds = _dot6(G[s, gi], xdR)
+                gde = _gdot(G, s, gi, xd)
+                gds = _gdot(G, s, gi, xdR)
                 if gds > 0.0 and gde < 0.0:  # may have touched the guard and come back
-                    gs = _dot6(G[s, gi], x) + g0[s, gi]
+                    gs = _gdot(G, s, gi, x) + g0[s, gi]
                     ha = 6 * gs + 3 * h * gds - 6 * ge + 3 * h * gde
                     hb = -6 * gs - 4 * h * gds + 6 * ge - 2 * h * gde
                     hc = h * gds
@@ -392,16 +484,9 @@ def run_lane(
             # redo the step by Taylor series, locating every switch inside it
             for i in range(n):
                 z[i] = x[i]
-            for sig in range(2):
-                f0 = data[4 * sig]
-                m0 = data[4 * sig + 1]
-                f1 = data[4 * sig + 2]
-                m1 = data[4 * sig + 3]
-                z[6 + 4 * sig] = f0
-                z[7 + 4 * sig] = m0
-                z[8 + 4 * sig] = 3 * (f1 - f0) - 2 * m0 - m1
-                z[9 + 4 * sig] = 2 * (f0 - f1) + m0 + m1
-            z[14] = 1.0
+            _hermite5(data, 0, H5, z, IA)
+            _hermite5(data, NC, H5, z, IB)
+            z[NZ - 1] = 1.0
             sigma = 0.0
             nstep_sw = 0
             while True:
@@ -413,7 +498,7 @@ def run_lane(
                     for gi in range(ng[s]):
                         for kk in range(Ks + 1):
                             v = 0.0
-                            for jj in range(15):
+                            for jj in range(NZ):
                                 v += GT[s, gi, kk, jj] * z[jj]
                             coef[kk] = v
                         # a guard starts at zero right after a switch: look just past it
@@ -425,23 +510,23 @@ def run_lane(
                     flags |= CHATTER
                 if best < 0.0:
                     _taylor(Mh[s], K[s], z, rem, z2, tmp)
-                    for i in range(15):
+                    for i in range(NZ):
                         z[i] = z2[i]
                     break
                 _taylor(Mh[s], K[s], z, best, z2, tmp)
-                for i in range(15):
+                for i in range(NZ):
                     z[i] = z2[i]
                 sigma += best
                 tsw = tk + sigma * h
                 # close the metric piece at the switch (left slope, old mode)
-                _deriv(A, B, c, s, z[:6], z[6], z[10], xd)
+                _deriv(A, B, c, s, z, z[IA], z[IB], xd)
                 accumulate(acc, t_prev, tsw, y_prev, z[1], dy_prev, xd[1], r0)
                 ns = target[s, bgi]
                 rv = reset[s, bgi]
                 if not math.isnan(rv):
                     z[3] = rv
                 s = ns
-                _deriv(A, B, c, s, z[:6], z[6], z[10], xd)
+                _deriv(A, B, c, s, z, z[IA], z[IB], xd)
                 t_prev = tsw
                 y_prev = z[1]
                 dy_prev = xd[1]
@@ -455,34 +540,43 @@ def run_lane(
                     for i in range(n):
                         rec_x[nrec, i] = z[i]
                     rec_mode[nrec] = s - 1
-                    rec_Ts[nrec] = _dot6(Ts_row[s], z[:6]) + Ts0[s]
-                    rec_Tm[nrec] = z[5] + z[10]
-                    aa = _dot6(Ca, z[:6]) + Dar
-                    bb = _dot6(Cb, z[:6]) + Dbr
+                    rec_Ts[nrec] = _rdot(Ts_row, s, z) + Ts0[s]
+                    rec_Tm[nrec] = z[5] + z[IB]
+                    aa = _dot6(Ca, z) + Dar
+                    bb = _dot6(Cb, z) + Dbr
                     rec_u[nrec] = aa + bb + Tc * _dot6(Cb, xd)
                     nrec += 1
             for i in range(n):
                 xn[i] = z[i]
-            # inputs at the end of the (possibly partial) step: the cubic's value there
-            # z[6], z[10]: the moving cubics' values, i.e. the inputs at the step's end
-            _deriv(A, B, c, s, xn, z[6], z[10], xd)
+            # the moving quintics' first coefficients: the inputs and slopes at the step's end
+            u0e = z[IA]
+            u1e = z[IB]
+            du0e = z[IA + 1] / h
+            du1e = z[IB + 1] / h
+        _end_slopes(A, B, c, s, xn, u0e, u1e, du0e, du1e, xd, xdd)
         t1 = tk + dmax * h
-        # slopes at the new grid point: left (this step's inputs), right (next step's)
         accumulate(acc, t_prev, t1, y_prev, xn[1], dy_prev, xd[1], r0)
         for i in range(n):
             x[i] = xn[i]
         jn = k + 1 - m
-        if jn == 0:  # the delayed signals jump at t = Td
-            _deriv(A, B, c, s, x, ra[0], rb[0], xdR)
+        # right limits differ where the delayed signals jump (t = Td) or kink (t = 2 Td, ...):
+        # the register holds both one-sided values of each grid point
+        if jn == 0 or (jn > 0 and (ra[jn, RFL] != ra[jn, RFR] or rb[jn, RFL] != rb[jn, RFR])):
+            _end_slopes(A, B, c, s, x, ra[jn, RV], rb[jn, RV], ra[jn, RFR] / h, rb[jn, RFR] / h, xdR, xddR)
         else:
             for i in range(n):
                 xdR[i] = xd[i]
-        ra[k + 1] = _dot6(Ca, x) + Dar
-        rb[k + 1] = _dot6(Cb, x) + Dbr
-        rdaL[k + 1] = h * _dot6(Ca, xd)
-        rdbL[k + 1] = h * _dot6(Cb, xd)
-        rdaR[k + 1] = h * _dot6(Ca, xdR)
-        rdbR[k + 1] = h * _dot6(Cb, xdR)
+                xddR[i] = xdd[i]
+        ra[k + 1, RV] = _dot6(Ca, x) + Dar
+        rb[k + 1, RV] = _dot6(Cb, x) + Dbr
+        ra[k + 1, RFL] = h * _dot6(Ca, xd)
+        rb[k + 1, RFL] = h * _dot6(Cb, xd)
+        ra[k + 1, RFR] = h * _dot6(Ca, xdR)
+        rb[k + 1, RFR] = h * _dot6(Cb, xdR)
+        ra[k + 1, RSL] = h2 * _dot6(Ca, xdd)
+        rb[k + 1, RSL] = h2 * _dot6(Cb, xdd)
+        ra[k + 1, RSR] = h2 * _dot6(Ca, xddR)
+        rb[k + 1, RSR] = h2 * _dot6(Cb, xddR)
         t_prev = t1
         y_prev = x[1]
         dy_prev = xdR[1]
@@ -491,10 +585,10 @@ def run_lane(
             for i in range(n):
                 rec_x[nrec, i] = x[i]
             rec_mode[nrec] = s - 1
-            rec_Ts[nrec] = _dot6(Ts_row[s], x) + Ts0[s]
-            ub = rb[jn] if jn >= 0 else 0.0
+            rec_Ts[nrec] = _rdot(Ts_row, s, x) + Ts0[s]
+            ub = rb[jn, RV] if jn >= 0 else 0.0
             rec_Tm[nrec] = x[5] + ub
-            rec_u[nrec] = ra[k + 1] + rb[k + 1] + Tc * rdbR[k + 1] / h
+            rec_u[nrec] = ra[k + 1, RV] + rb[k + 1, RV] + Tc * rb[k + 1, RFR] / h
             nrec += 1
         elif record:
             flags |= TRUNCATED
@@ -509,7 +603,7 @@ def run_lane(
 
 @_jit
 def run_population(
-    Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0,
+    Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
     h, m, r0, n_steps, t_end, slot0, bound, cap,
     Ca, Da, Cb, Db, Tc, acc, flags, nsw,
 ):
@@ -521,7 +615,7 @@ def run_population(
     rm = np.zeros(0, np.int64)
     for i in range(Ca.shape[0]):
         f, ns, _ = run_lane(
-            Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0,
+            Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
             h, m, r0, n_steps, t_end, slot0, bound, cap,
             Ca[i], Da[i], Cb[i], Db[i], Tc,
             acc[i], sw_t, sw_mode, False, rt, rx, rm, rt, rt, rt,

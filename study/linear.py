@@ -83,6 +83,32 @@ def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     return Acl
 
 
+def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
+    """Largest real part of the contact-loop poles of many gain sets (shape (n, 4)) at once.
+
+    The same matrix as :func:`loop_matrix`, stacked over the gain sets so that
+    one batched ``eigvals`` call serves a GA population.
+    """
+    G = np.atleast_2d(np.asarray(gains, dtype=float))
+    p = param_vector(plant, 0.0)
+    mm = mode_matrices("none", variant, p)[1]
+    Ca, _Da, Cb, _Db, _ = controller_rows("none", variant, p, G)
+    A, B = mm.A[np.ix_(_KEEP, _KEEP)], mm.B[_KEEP]
+    Ca, Cb = Ca[:, _KEEP], Cb[:, _KEEP]
+    Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)
+    n, npd, m = A.shape[0], Ap.shape[0], G.shape[0]
+    Acl = np.zeros((m, n + 2 * npd, n + 2 * npd))
+    b0, b1 = B[:, 0], B[:, 1]
+    Acl[:, :n, :n] = A + Dp[0, 0] * (b0[None, :, None] * Ca[:, None, :] + b1[None, :, None] * Cb[:, None, :])
+    Acl[:, :n, n:n + npd] = b0[:, None] @ Cp
+    Acl[:, :n, n + npd:] = b1[:, None] @ Cp
+    Acl[:, n:n + npd, :n] = Bp[None, :, :1] * Ca[:, None, :]
+    Acl[:, n:n + npd, n:n + npd] = Ap
+    Acl[:, n + npd:, :n] = Bp[None, :, :1] * Cb[:, None, :]
+    Acl[:, n + npd:, n + npd:] = Ap
+    return np.linalg.eigvals(Acl).real.max(axis=1)
+
+
 def poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
     """Closed-loop poles of the contact-mode loop (delay by Pade), rad/s."""
     return np.linalg.eigvals(loop_matrix(plant, variant, gains, pade_order))

@@ -22,7 +22,7 @@ import pandas as pd
 from . import engine
 from .discretise import discretise
 from .errors import StudyError
-from .linear import loop_matrix
+from .linear import max_real_poles
 from .metrics import METRIC_KEYS, from_accumulator
 from .model_spec import Model, load_model
 from .plant import (
@@ -106,7 +106,7 @@ def _run(model: Model, sc: Scenario, G: np.ndarray, record: bool):
     bound = model.numerics.divergence_bound * sc.r0
     args = (
         D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.Mh, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.GT,
-        D.Ts_row, D.Ts0, h, D.m, sc.r0, n_steps, sc.horizon, slot0, bound,
+        D.Ts_row, D.Ts0, D.H5, h, D.m, sc.r0, n_steps, sc.horizon, slot0, bound,
         model.numerics.max_switches_per_step,
     )
     return args, (Ca, Da, Cb, Db), n_steps
@@ -229,7 +229,7 @@ def simulate(model: Model | str | None = None, variant: str = "pi", gains=None, 
         *args, Ca[0], Da[0], Cb[0], Db[0], model.plant.Tc, acc, sw_t, sw_m,
         True, rec_t, rec_x, rec_mode, rec_Ts, rec_Tm, rec_u,
     )
-    stable_lin = bool(np.max(np.linalg.eigvals(loop_matrix(model.plant, variant, G[0])).real) < 0)
+    stable_lin = bool(max_real_poles(model.plant, variant, G)[0] < 0.0)
     metrics = _finalise(acc, flags, nsw, sc, stable_lin)
     X = rec_x[:nrec]
     ns = min(nsw, sw_t.shape[0])
@@ -275,10 +275,10 @@ def evaluate(model: Model | str | None = None, variant: str = "pi", gains=None, 
     flags = np.zeros(n, np.int64)
     nsw = np.zeros(n, np.int64)
     engine.run_population(*args, Ca, Da, Cb, Db, model.plant.Tc, acc, flags, nsw)
+    stable_lin = max_real_poles(model.plant, variant, G) < 0.0
     rows = []
     for i in range(n):
-        stable_lin = bool(np.max(np.linalg.eigvals(loop_matrix(model.plant, variant, G[i])).real) < 0)
-        m = _finalise(acc[i], flags[i], nsw[i], sc, stable_lin)
+        m = _finalise(acc[i], flags[i], nsw[i], sc, bool(stable_lin[i]))
         rows.append({**dict(zip(GAIN_NAMES, G[i])), **m})
     df = pd.DataFrame(rows)
     for k in METRIC_KEYS:

@@ -108,7 +108,7 @@ def _cheb_real_roots(c, lo, hi):
         x = z.real
         if x < lo - 1e-6 or x > hi + 1e-6:
             continue
-        for _ in range(3):  # Newton polish on the exact polynomial
+        for _ in range(5):  # Newton polish on the exact polynomial
             d = npcheb.chebval(x, dc)
             if d == 0.0:
                 break
@@ -116,7 +116,8 @@ def _cheb_real_roots(c, lo, hi):
             x -= step
             if abs(step) < 1e-16:
                 break
-        if lo <= x <= hi:
+        # discard near-real complex roots that are not roots (near-tangency, no crossing)
+        if lo <= x <= hi and abs(npcheb.chebval(x, c)) <= 1e-10 * scale:
             out.append(x)
     out.sort()
     return out

@@ -68,3 +68,12 @@ def test_margins_are_finite_for_the_paper_gains(model):
     m = linear.margins(model.plant, "pi", PAPER_GAINS)
     assert m["phase_margin_deg"] > 0 and m["gain_margin_db"] > 0
     assert 0 < m["delay_margin_s"] < 0.01
+
+
+def test_batched_pole_check_matches_single(model):
+    rng = np.random.default_rng(3)
+    G = np.array(PAPER_GAINS) * rng.uniform(0.3, 3.0, size=(25, 4))
+    for variant in ("pi", "parallel", "feedback", "series"):
+        batched = linear.max_real_poles(model.plant, variant, G)
+        single = [linear.poles(model.plant, variant, g).real.max() for g in G]
+        assert np.allclose(batched, single, rtol=1e-9, atol=1e-9)

@@ -25,15 +25,6 @@ from oracle import PAPER_GAINS, PAPER_PARAMS, simulate_oracle  # noqa: E402
 ALPHA = 0.5 * math.pi / 180.0
 
 
-@pytest.fixture(autouse=True)
-def _slow_gate(request):
-    """Tests marked slow run only with `-m slow` (or any -m naming slow) or ORACLE_SLOW=1."""
-    if request.node.get_closest_marker("slow"):
-        mexpr = request.config.getoption("markexpr", "") or ""
-        if "slow" not in mexpr and not os.environ.get("ORACLE_SLOW"):
-            pytest.skip("slow oracle check: run with -m slow or ORACLE_SLOW=1")
-
-
 # ============================================================ linear references
 def _linear_matrices(p, variant, gains, r0):
     """x = [wm, wl, thd, xi, zy, zw]; d = [y(t-Td), w(t-Td)].

@@ -1,0 +1,93 @@
+"""The exact engine against the independent solve_ivp oracle (tests/oracle.py).
+
+Issue 2's accuracy contract: for every variant and backlash model whose loop is
+stable, for the paper's gains and a few others, ITAE, IAE, ISE and ITSE within
+1e-6 relative, overshoot within 1e-4 percentage points, rise, peak and
+settling times within 1e-5 s, and the same number of mode switches.
+"""
+
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+
+import study
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from oracle import simulate_oracle  # noqa: E402
+
+MODEL = study.load_model()
+PAPER = MODEL.published_gains
+GAIN_SETS = {
+    "paper": PAPER,
+    "softer": tuple(np.array(PAPER) * [0.7, 0.8, 1.2, 0.9]),
+    "many-switches": tuple(np.array(PAPER) * [1.137, 0.955, 0.997, 1.106]),
+}
+CASES = [(v, bm, g) for v in ("pi", "parallel", "feedback") for bm in ("none", "deadzone", "physical")
+         for g in GAIN_SETS]
+# series is unstable with the paper's gains (tested in test_linear); these are stable
+CASES += [("series", bm, "series-stable") for bm in ("none", "deadzone", "physical")]
+GAIN_SETS["series-stable"] = (8.0, 16.0, 1.0, 0.05)
+INTEGRALS = ("itae", "iae", "ise", "itse")
+TIMES = ("rise_time_s", "peak_time_s", "settling_time_s")
+
+
+@pytest.fixture(scope="module")
+def oracle_cache():
+    return {}
+
+
+def oracle(cache, variant, bm, gname, play_deg=1.0):
+    key = (variant, bm, gname, play_deg)
+    if key not in cache:
+        alpha = 0.0 if bm == "none" else study.alpha_rad(play_deg)
+        # max_step = Td: the oracle's own tests show it agrees with max_step 2e-4 to 1e-13
+        cache[key] = simulate_oracle(MODEL.plant.as_dict(), variant, GAIN_SETS[gname], bm, alpha, 5.0,
+                                     max_step=MODEL.plant.Td)
+    return cache[key]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant,bm,gname", CASES)
+def test_engine_matches_oracle(oracle_cache, variant, bm, gname):
+    r = study.simulate(MODEL, variant, GAIN_SETS[gname], bm)
+    o = oracle(oracle_cache, variant, bm, gname)
+    assert not o.diverged and r.metrics["stable"]
+    m, om = r.metrics, o.metrics
+    for k in INTEGRALS:
+        assert m[k] == pytest.approx(om[k], rel=1e-6), k
+    assert m["overshoot_pct"] == pytest.approx(om["overshoot_pct"], abs=1e-4)
+    for k in TIMES:
+        if om[k] is None:
+            assert m[k] is None, k
+        else:
+            assert m[k] == pytest.approx(om[k], abs=1e-5), k
+    assert m["settled"] == om["settled"]
+    assert m["n_switches"] == len(o.switch_times)
+    if len(o.switch_times):
+        assert np.max(np.abs(r.switch_times - o.switch_times)) < 1e-5
+        assert list(r.switch_modes) == list(o.modes)
+
+
+@pytest.mark.slow
+def test_trajectory_matches_oracle_everywhere(oracle_cache):
+    r = study.simulate(MODEL, "pi", PAPER, "physical")
+    o = oracle(oracle_cache, "pi", "physical", "paper")
+    assert np.max(np.abs(r.wl - o.wl(r.t))) < 1e-6
+    assert np.max(np.abs(r.wm - o.wm(r.t))) < 1e-5
+    inside = r.mode == 0
+    assert np.all(r.Ts[inside] == 0.0)
+    # away from the switch instants (located to ~1e-9 s by both), the oracle agrees: no torque
+    far = inside & (np.min(np.abs(r.t[:, None] - o.switch_times[None, :]), axis=1) > 1e-6)
+    assert far.sum() > 1000 and np.max(np.abs(o.Ts(r.t[far]))) < 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bm", ["deadzone", "physical"])
+def test_half_play_reading_matches_oracle(bm):
+    r = study.simulate(MODEL, "pi", PAPER, bm, play="half")
+    o = simulate_oracle(MODEL.plant.as_dict(), "pi", PAPER, bm, math.radians(1.0), 5.0, max_step=MODEL.plant.Td)
+    assert r.metrics["itae"] == pytest.approx(o.metrics["itae"], rel=1e-6)
+    assert r.metrics["n_switches"] == len(o.switch_times)
