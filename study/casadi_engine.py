@@ -20,9 +20,13 @@ by an independent route, to cross-check the exact engine:
   with zero derivative), applies the reset of ``theta_b`` and stores the event
   time, the guard's index, a counter and the pre-event state in "memo" states,
   from which the switch times and states are read back exactly;
-* the run is split in chunks of ``_CHUNK`` output intervals (the loop is
-  autonomous, so the same integrator restarts from the last output); after
-  each chunk the output is checked for divergence, which stops the run;
+* divergence is an event too: indicators ``bound - |wm|`` and ``bound - |wl|``
+  (``bound = numerics.divergence_bound * r0``) whose transition freezes the
+  state (a ``frozen`` state multiplies the right-hand side by 0), so a fast
+  divergence cannot run into inf; the run stops at the first output time after
+  it, which is where the exact engine stops (the run is split in calls of
+  ``_CHUNK`` output intervals; the loop is autonomous, so the same integrator
+  restarts from the last output);
 * the metrics of SPEC section 7 come from :func:`study.engine.accumulate` on
   the cubic Hermite curve of ``wl`` through every output time and switch,
   with the exact slope ``dwl/dt`` of the mode's dynamics at both ends (left
@@ -78,12 +82,19 @@ oracle of ``tests/oracle.py`` (exact delay) for none / deadzone / physical; Pade
 realisation differs from the exact delay during the first two delays: its direct
 feedthrough (``Dp = -1`` for odd orders) makes ``q`` and ``Tm`` move before
 ``t = Td`` (up to 2.5 N m in ``q``, 2e-3 rad/s in ``wm`` for Pade(5)); after
-``t = 0.02 s`` ``wl`` agrees with the exact engine to 6e-9 rad/s.
+``t = 0.02 s`` ``wl`` agrees with the exact engine to better than 1e-8 rad/s.
+
+For variants with a derivative path (kd != 0) the feedthrough also passes the
+large signal ``b = (kd/Tc) w`` straight to ``Tm``: the series variant with
+Table 3's gains diverges at 2 ms with Pade(5) against 16.5 ms with the exact
+delay (both diverge; its Pade closed loop has a pole at +4080 rad/s).
 
 Cost: the integrator's per-step overhead dominates (about 6 us per right-hand
-side call whether the DAE is interpreted or jit-compiled, measured), about 50 us
-a step on this shared 2-core machine: 0.3-0.6 s a simulation, 15-20x the exact
-engine. It is a cross-check, not a tool for an optimiser's population.
+side call whether the DAE is interpreted or jit-compiled, measured), about
+40 us a step on this shared 2-core machine: 0.24-0.27 s a simulation of 5 s
+(about 6400 steps; median of 5, load about 1.4), some 25x the exact engine's
+9-12 ms, plus 0.7 s to build the integrator on first use. It is a cross-check,
+not a tool for an optimiser's population.
 """
 
 from __future__ import annotations
@@ -113,11 +124,12 @@ _CHUNK = 1000  # output intervals per integrator call
 _SUB = 32  # sub-grid points when an output interval holds several switches
 _MAX_DEPTH = 4
 _NP = len(PARAM_NAMES)
-# parameter vector of the integrator: plant (PARAM_NAMES), gains, r0, start time of the call
+# parameter vector of the integrator: plant (PARAM_NAMES), gains, r0, start time of the call, bound
 _I_GAINS = slice(_NP, _NP + 4)
 _I_R0 = _NP + 4
 _I_T0 = _NP + 5
-_NPAR = _NP + 6
+_I_BOUND = _NP + 6  # divergence bound on |wm|, |wl| (rad/s)
+_NPAR = _NP + 7
 # the indicators are eps - g: right after a switch the new mode's guards sit at g = 0, and an
 # indicator starting at exactly 0 never fires in CasADi 3.8.2; the offset (switch time bias
 # eps / |dg/dt|, about 1e-14 s here) lets a graze that leaves again at once be seen
@@ -158,6 +170,7 @@ class _Layout:
     mode: int  # the backlash mode (-1, 0, +1), zero derivative, set by the transition
     za: slice  # Pade states of a
     zb: slice  # Pade states of b
+    frozen: int  # 1 once |wm| or |wl| reached the divergence bound (an event): the dynamics stop
     tau: int  # memo: time of the last event
     count: int  # memo: number of events so far
     index: int  # memo: index of the last indicator that fired
@@ -167,16 +180,17 @@ class _Layout:
 def _layout(n: int) -> _Layout:
     za = slice(N_STATES + 1, N_STATES + 1 + n)
     zb = slice(N_STATES + 1 + n, N_STATES + 1 + 2 * n)
-    tau = N_STATES + 1 + 2 * n
+    frozen = N_STATES + 1 + 2 * n
+    tau = frozen + 1
     memo = slice(tau + 3, tau + 3 + N_STATES + 2 * n)
-    return _Layout(n, memo.stop, N_STATES, za, zb, tau, tau + 1, tau + 2, memo)
+    return _Layout(n, memo.stop, N_STATES, za, zb, frozen, tau, tau + 1, tau + 2, memo)
 
 
 @dataclass(frozen=True)
 class _Built:
     lay: _Layout
     dae: dict
-    transition: ca.Function | None  # (index, t, X, z, P, u) -> (X+, z+)
+    transition: ca.Function  # (index, t, X, z, P, u) -> (X+, z+)
     signals: ca.Function  # (X, P) -> (Ts, Tm, u, dwl/dt) of the mode in X
     guard_max: ca.Function  # (X, P) -> max over the active mode's guards of g (-inf: none)
     n_guards: int
@@ -223,44 +237,51 @@ def _build(backlash_model: str, variant: str, pade_order: int, quadratures: bool
     f = {m: sub(L.f[m]) for m in L.modes}
     Ts = {m: sub(L.Ts[m]) for m in L.modes}
     fx = _select(mode, f)
-    ode = ca.vertcat(fx, 0, dza, dzb, ca.SX.zeros(lay.nx - lay.tau))
+    live = 1 - X[lay.frozen]
+    ode = ca.vertcat(live * fx, 0, live * dza, live * dzb, ca.SX.zeros(lay.nx - lay.frozen))
     dae = {"x": X, "p": P, "t": t, "ode": ode}
     if quadratures:
         el = r - x[1]
         tabs = P[_I_T0] + t
         dae["quad"] = ca.vertcat(tabs * ca.fabs(el), ca.fabs(el), el * el, tabs * el * el)
 
-    # one indicator per (mode, guard): eps - g while its mode is active (CasADi fires on + to -), else 1
+    # one indicator per (mode, guard): eps - g while its mode is active (CasADi fires on + to -), else 1;
+    # then two for divergence, bound - |wm| and bound - |wl|, whose event freezes the state
     glist = [(m, gd) for m in L.modes for gd in L.guards[m]]
-    transition = None
+    ng = len(glist)
+    bound = P[_I_BOUND]
+    dae["zero"] = ca.vertcat(
+        *[ca.if_else(mode == m, _EPS_GUARD - sub(gd.g), 1.0) for m, gd in glist],
+        bound - ca.fabs(x[0]), bound - ca.fabs(x[1]),
+    )
+    idx = ca.SX.sym("index")
+    t_ev = ca.SX.sym("t_ev")
+    new_mode = mode
+    theta_b = x[3]
+    for j, (_m, gd) in enumerate(glist):
+        new_mode = ca.if_else(idx == j, gd.target, new_mode)
+        if gd.reset_theta_b is not None:
+            theta_b = ca.if_else(idx == j, sub(gd.reset_theta_b), theta_b)
+    switched = ca.vertcat(
+        x[:3], theta_b, x[4:], new_mode, za, zb, X[lay.frozen],
+        P[_I_T0] + t_ev, X[lay.count] + 1, idx, x, za, zb,
+    )
+    frozen = ca.vertcat(X[: lay.frozen], 1, X[lay.frozen + 1:])
+    post = ca.if_else(idx < ng, switched, frozen) if ng else frozen
+    transition = ca.Function(
+        "transition", [idx, t_ev, X, ca.SX(0, 1), P, ca.SX(0, 1)], [post, ca.SX(0, 1)],
+        ca.event_in(), ca.event_out(),
+    )
     gmax = {m: ca.SX(-ca.inf) for m in L.modes}
-    if glist:
-        dae["zero"] = ca.vertcat(*[ca.if_else(mode == m, _EPS_GUARD - sub(gd.g), 1.0) for m, gd in glist])
-        idx = ca.SX.sym("index")
-        t_ev = ca.SX.sym("t_ev")
-        new_mode = ca.SX(0)
-        theta_b = x[3]
-        for j, (_m, gd) in enumerate(glist):
-            new_mode = ca.if_else(idx == j, gd.target, new_mode)
-            if gd.reset_theta_b is not None:
-                theta_b = ca.if_else(idx == j, sub(gd.reset_theta_b), theta_b)
-        post = ca.vertcat(
-            x[:3], theta_b, x[4:], new_mode, za, zb,
-            P[_I_T0] + t_ev, X[lay.count] + 1, idx, x, za, zb,
-        )
-        transition = ca.Function(
-            "transition", [idx, t_ev, X, ca.SX(0, 1), P, ca.SX(0, 1)], [post, ca.SX(0, 1)],
-            ca.event_in(), ca.event_out(),
-        )
-        for m in L.modes:
-            if L.guards[m]:
-                gmax[m] = ca.mmax(ca.vertcat(*[sub(gd.g) for gd in L.guards[m]]))
+    for m in L.modes:
+        if L.guards[m]:
+            gmax[m] = ca.mmax(ca.vertcat(*[sub(gd.g) for gd in L.guards[m]]))
     guard_max = ca.Function("guard_max", [X, P], [_select(mode, gmax)])
 
     # outputs: Ts of the mode, Tm = q + Ub, u = a + b + Tc db/dt (= y + kd dw/dt), dwl/dt of the mode
     dbdt = ca.mtimes(ca.jacobian(b, x), fx[:N_STATES])
     signals = ca.Function("signals", [X, P], [_select(mode, Ts), x[5] + Ub, a + b + Tc * dbdt, fx[1]])
-    return _Built(lay, dae, transition, signals, guard_max, len(glist))
+    return _Built(lay, dae, transition, signals, guard_max, ng)
 
 
 @lru_cache(maxsize=64)
@@ -268,9 +289,10 @@ def _integrator(key, n_out, dt, last, reltol, abstol, max_events):
     """The erk integrator from 0 over the grid ``dt, 2 dt, ..., (n_out - 1) dt, last``."""
     B = _build(*key)
     grid = [dt * (i + 1) for i in range(n_out - 1)] + [last]
-    opts = {"reltol": reltol, "abstol": abstol, "max_num_steps": 1_000_000}
-    if B.transition is not None:
-        opts.update({"transition": B.transition, "max_events": int(max_events), "event_tol": 1e-14})
+    opts = {
+        "reltol": reltol, "abstol": abstol, "max_num_steps": 1_000_000,
+        "transition": B.transition, "max_events": int(max_events), "event_tol": 1e-14,
+    }
     return ca.integrator("casadi_engine_" + "_".join(map(str, key)), PLUGIN, B.dae, 0.0, grid, opts)
 
 
@@ -393,9 +415,11 @@ def simulate_casadi(
     -------
     Response
         ``params["engine"] == "casadi"``; ``params`` also holds ``pade_order``,
-        ``integrator``, the tolerances, ``n_steps``, ``n_events``,
-        ``max_guard_violation`` (max over the output times of the active
-        mode's guards ``g``, which must stay <= 0), ``refined_intervals``,
+        ``integrator``, the tolerances, ``n_steps``, ``n_events`` (switches
+        and the divergence event), ``dynamics`` (the backlash model
+        integrated: ``none`` when the play is 0), ``max_guard_violation`` (max
+        over the output times of the active mode's guards ``g``; above 1e-9 a
+        ``RuntimeWarning`` says a switch was missed), ``refined_intervals``,
         ``unresolved_switches`` and ``wall_time_s``.
     """
     t_wall = time.perf_counter()
@@ -420,10 +444,10 @@ def simulate_casadi(
     # coincide, which an event on eps - g cannot separate): integrate that
     dynamics = "none" if sc.alpha < _ALPHA_MIN else sc.backlash_model
     key = (dynamics, variant, int(pade_order), bool(quadratures))
-    Pbase = np.concatenate([param_vector(model.plant, sc.alpha), G[0], [sc.r0, 0.0]])
+    bound = model.numerics.divergence_bound * sc.r0
+    Pbase = np.concatenate([param_vector(model.plant, sc.alpha), G[0], [sc.r0, 0.0, bound]])
     run = _Run(key, Pbase, dt, float(reltol), float(abstol), int(model.numerics.max_switches_per_step))
     B, lay = run.B, run.lay
-    bound = model.numerics.divergence_bound * sc.r0
     T = sc.horizon
     N = max(1, math.ceil(T / dt - 1e-9))
     tgrid = np.arange(N + 1) * dt
@@ -444,8 +468,8 @@ def simulate_casadi(
         last = n_out * dt if k1 < N else T - tgrid[k0]
         Xc, Qc = run.integrate(chunks_np[-1][:, -1], tgrid[k0], n_out, dt, last)
         Xn = np.array(Xc)
-        bad = np.flatnonzero(~((np.abs(Xn[0]) <= bound) & (np.abs(Xn[1]) <= bound)))
-        if bad.size:  # diverged: stop at the first output time beyond the bound
+        bad = np.flatnonzero((Xn[lay.frozen] > 0.5) | ~((np.abs(Xn[0]) <= bound) & (np.abs(Xn[1]) <= bound)))
+        if bad.size:  # diverged: stop at the first output time at (frozen) or beyond the bound
             j = int(bad[0])
             Xc, Xn = Xc[:, : j + 1], Xn[:, : j + 1]
             flags |= engine.DIVERGED

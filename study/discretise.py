@@ -75,6 +75,7 @@ class Discretisation:
     target: np.ndarray  # (3, 2) slot of the mode entered
     reset: np.ndarray  # (3, 2) theta_b on entry, NaN for none
     GT: np.ndarray  # (3, 2, Kmax + 1, 19) guard rows times (M h)^k / k!
+    PX: np.ndarray  # (3, Kmax + 1, 6, 19) state rows of (M h)^k / k!
     Ts_row: np.ndarray  # (3, 6)
     Ts0: np.ndarray  # (3,)
 
@@ -91,14 +92,19 @@ def delay_steps(Td: float, h: float) -> int:
     return m
 
 
-def _taylor_degree(Mh: np.ndarray) -> int:
-    nrm = float(np.linalg.norm(Mh, 1))
-    term, k = 1.0, 0
-    while True:
-        k += 1
-        term *= nrm / k
-        if term * math.exp(nrm) < 1e-17 or k >= 60:
-            return max(k, 4)
+def _taylor_degree(Mh: np.ndarray, E: np.ndarray) -> int:
+    """Degree after which every term of the series of exp(M h) is below 1e-17 of exp(M h).
+
+    Measured on the actual terms: a norm bound would be very pessimistic here
+    (the stiffness entries k/Jm dwarf the loop's eigenvalues).
+    """
+    scale = float(np.abs(E).max())
+    term = np.eye(Mh.shape[0])
+    for k in range(1, 120):
+        term = term @ Mh / k
+        if float(np.abs(term).max()) < 1e-17 * scale:
+            return k + 2
+    raise StudyError("the step h is too large for the Taylor series of the mode maps; reduce [numerics] h")
 
 
 @lru_cache(maxsize=64)
@@ -144,7 +150,7 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
         out["aff"][s] = E[:n, ic]
         out["A"][s], out["B"][s], out["c"][s] = mm.A, mm.B, mm.e * r0 + mm.f0
         out["Mh"][s] = M * h
-        K[s] = _taylor_degree(M * h)
+        K[s] = _taylor_degree(M * h, E)
         out["Ts_row"][s], out["Ts0"][s] = mm.Ts_row, mm.Ts0
         ng[s] = len(mm.targets)
         for i, tg in enumerate(mm.targets):
@@ -153,6 +159,12 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
             out["reset"][s, i] = mm.resets[i]
         rows[s] = M * h
     Kmax = int(K.max())
+    PX = np.zeros((3, Kmax + 1, n, N_AUG))  # state rows of (M h)^k / k!
+    for s, Mh in rows.items():
+        term = np.eye(N_AUG)
+        for kk in range(K[s] + 1):
+            PX[s, kk] = term[:n]
+            term = term @ Mh / (kk + 1)
     GT = np.zeros((3, MAX_GUARDS, Kmax + 1, N_AUG))
     for s, Mh in rows.items():
         for i in range(ng[s]):
@@ -162,7 +174,8 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
             for kk in range(K[s] + 1):
                 GT[s, i, kk] = row
                 row = row @ Mh / (kk + 1)
-    return Discretisation(h=h, m=m, r0=r0, valid=valid, K=K, ng=ng, target=target, GT=GT, H5=HERMITE5, **out)
+    return Discretisation(h=h, m=m, r0=r0, valid=valid, K=K, ng=ng, target=target, GT=GT, PX=PX, H5=HERMITE5,
+                          **out)
 
 
 def discretise(params: np.ndarray, backlash_model: str, h: float, r0: float) -> Discretisation:

@@ -216,20 +216,28 @@ def acc_init(acc):
 
 
 @_jit
-def _taylor(Mh, K, z, delta, out, tmp):
-    """out = exp(M * delta * h) z by the Horner form of the Taylor series."""
-    n = z.shape[0]
-    for i in range(n):
-        out[i] = z[i]
-    for k in range(K, 0, -1):
-        c = delta / k
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += Mh[i, j] * out[j]
-            tmp[i] = acc
-        for i in range(n):
-            out[i] = z[i] + c * tmp[i]
+def _advance(PX, s, K, z, delta, out):
+    """out = exp(M delta h) z: the state by the Taylor rows PX, the inputs by a polynomial shift."""
+    for i in range(6):
+        out[i] = 0.0
+    for k in range(K, -1, -1):
+        for i in range(6):
+            v = 0.0
+            for j in range(NZ):
+                v += PX[s, k, i, j] * z[j]
+            out[i] = out[i] * delta + v
+    for o in (IA, IB):
+        # moving coefficients: d_i(delta) = sum_j C(j, i) c_j delta^(j - i)
+        for i in range(NC):
+            v = 0.0
+            binom = 1.0
+            dp = 1.0
+            for j in range(i, NC):
+                v += binom * z[o + j] * dp
+                dp *= delta
+                binom = binom * (j + 1) / (j + 1 - i)
+            out[o + i] = v
+    out[NZ - 1] = z[NZ - 1]
 
 
 @_jit
@@ -365,8 +373,76 @@ def _end_slopes(A, B, c, s, x, u0, u1, du0, du1, xd, xdd):
 
 
 @_jit
+def _piece_data(data, h, kinks, kp, nb, pdat):
+    """Physical Hermite data (f0, f0', f0'', f1, f1', f1'') of a and b on each input piece."""
+    # grid ends of the delayed interval, converted from step-scaled to physical units
+    for sig in range(2):
+        o = sig * NC
+        pdat[0, o + 0] = data[o + 0]
+        pdat[0, o + 1] = data[o + 1] / h
+        pdat[0, o + 2] = data[o + 2] / (h * h)
+        pdat[nb, o + 3] = data[o + 3]
+        pdat[nb, o + 4] = data[o + 4] / h
+        pdat[nb, o + 5] = data[o + 5] / (h * h)
+    for q in range(nb):
+        kk = kinks[kp + q]
+        for sig in range(2):
+            o = sig * NC
+            ko = 1 + 5 * sig
+            # left of the switch ends piece q, right of it starts piece q + 1
+            pdat[q, o + 3] = kk[ko]
+            pdat[q, o + 4] = kk[ko + 1]
+            pdat[q, o + 5] = kk[ko + 3]
+            pdat[q + 1, o + 0] = kk[ko]
+            pdat[q + 1, o + 1] = kk[ko + 2]
+            pdat[q + 1, o + 2] = kk[ko + 4]
+
+
+@_jit
+def _set_piece(pdat, ip, length, H5, h, z, tmp):
+    """Moving input coefficients of piece ``ip`` (``length`` in steps) into z."""
+    L = length * h
+    for sig in range(2):
+        o = sig * NC
+        tmp[0] = pdat[ip, o + 0]
+        tmp[1] = pdat[ip, o + 1] * L
+        tmp[2] = pdat[ip, o + 2] * L * L
+        tmp[3] = pdat[ip, o + 3]
+        tmp[4] = pdat[ip, o + 4] * L
+        tmp[5] = pdat[ip, o + 5] * L * L
+        zo = IA if sig == 0 else IB
+        scale = 1.0
+        for i in range(6):
+            v = 0.0
+            for jj in range(6):
+                v += H5[i, jj] * tmp[jj]
+            z[zo + i] = v * scale  # coefficient of ((tau - tau_a) / h)^i
+            scale /= length
+
+
+@_jit
+def _store_kink(kinks, q, tsw, z, A, B, c, s_old, s_new, Ca, Cb, Dar, Dbr, h, xd, xdd):
+    """Values and one-sided slopes and curvatures of a and b at a switch (physical units)."""
+    du0 = z[IA + 1] / h
+    du1 = z[IB + 1] / h
+    kinks[q, 0] = tsw
+    kinks[q, 1] = _dot6(Ca, z) + Dar
+    kinks[q, 6] = _dot6(Cb, z) + Dbr
+    _end_slopes(A, B, c, s_old, z, z[IA], z[IB], du0, du1, xd, xdd)
+    kinks[q, 2] = _dot6(Ca, xd)
+    kinks[q, 4] = _dot6(Ca, xdd)
+    kinks[q, 7] = _dot6(Cb, xd)
+    kinks[q, 9] = _dot6(Cb, xdd)
+    _end_slopes(A, B, c, s_new, z, z[IA], z[IB], du0, du1, xd, xdd)
+    kinks[q, 3] = _dot6(Ca, xd)
+    kinks[q, 5] = _dot6(Ca, xdd)
+    kinks[q, 8] = _dot6(Cb, xd)
+    kinks[q, 10] = _dot6(Cb, xdd)
+
+
+@_jit
 def run_lane(
-    Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
+    Phi, GamH, aff, A, B, c, PX, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
     h, m, r0, n_steps, t_end, slot0, bound, cap,
     Ca, Da, Cb, Db, Tc,
     acc, sw_t, sw_mode, record, rec_t, rec_x, rec_mode, rec_Ts, rec_Tm, rec_u,
@@ -391,6 +467,14 @@ def run_lane(
     data = np.zeros(2 * NC)
     ra = np.zeros((n_steps + 2, 5))
     rb = np.zeros((n_steps + 2, 5))
+    # the delayed signals at every switch instant (physical units), so that the step that
+    # reads a switch through the delay is split there: (t, a, a'L, a'R, a''L, a''R, b, ...)
+    n_kink_cap = 2 * n_steps + 64
+    kinks = np.zeros((n_kink_cap, 11))
+    n_kinks = 0
+    kp = 0  # first kink not yet behind the delayed interval
+    bp = np.zeros(cap + 2 * n_kink_cap // n_steps + 8)  # breakpoints of the inputs in this step
+    pdat = np.zeros((bp.shape[0] + 1, 12))  # physical Hermite data of each input piece
     acc_init(acc)
     acc[I_WMAX] = 0.0
     acc[I_TPEAK] = 0.0
@@ -448,7 +532,18 @@ def run_lane(
         u1e = data[9]
         du0e = data[4] / h
         du1e = data[10] / h
-        slow = dmax < 1.0
+        # past switches inside the delayed interval (t_j, t_j+1) split this step's inputs
+        nb = 0
+        if j >= 0:
+            tj = j * h
+            while kp < n_kinks and kinks[kp, 0] <= tj:
+                kp += 1
+            q = kp
+            while q < n_kinks and kinks[q, 0] < tj + h and nb < bp.shape[0]:
+                bp[nb] = (kinks[q, 0] - tj) / h
+                nb += 1
+                q += 1
+        slow = dmax < 1.0 or nb > 0
         if not slow:
             for i in range(n):
                 v = aff[s, i]
@@ -484,13 +579,22 @@ def run_lane(
             # redo the step by Taylor series, locating every switch inside it
             for i in range(n):
                 z[i] = x[i]
-            _hermite5(data, 0, H5, z, IA)
-            _hermite5(data, NC, H5, z, IB)
             z[NZ - 1] = 1.0
+            if nb == 0:
+                _hermite5(data, 0, H5, z, IA)
+                _hermite5(data, NC, H5, z, IB)
+            else:
+                # physical-unit Hermite data of each piece between the delayed switch instants
+                _piece_data(data, h, kinks, kp, nb, pdat)
+                _set_piece(pdat, 0, bp[0], H5, h, z, tmp)
+            ip = 0
             sigma = 0.0
             nstep_sw = 0
             while True:
-                rem = dmax - sigma
+                end_piece = bp[ip] if ip < nb else dmax
+                if end_piece > dmax:
+                    end_piece = dmax
+                rem = end_piece - sigma
                 best = -1.0
                 bgi = -1
                 if nstep_sw < cap and rem > 0.0:
@@ -509,11 +613,18 @@ def run_lane(
                 elif nstep_sw >= cap:
                     flags |= CHATTER
                 if best < 0.0:
-                    _taylor(Mh[s], K[s], z, rem, z2, tmp)
-                    for i in range(NZ):
-                        z[i] = z2[i]
+                    if rem > 0.0:
+                        _advance(PX, s, K[s], z, rem, z2)
+                        for i in range(NZ):
+                            z[i] = z2[i]
+                    sigma = end_piece
+                    if ip < nb and sigma < dmax:
+                        ip += 1
+                        nxt = bp[ip] if ip < nb else 1.0
+                        _set_piece(pdat, ip, nxt - sigma, H5, h, z, tmp)
+                        continue
                     break
-                _taylor(Mh[s], K[s], z, best, z2, tmp)
+                _advance(PX, s, K[s], z, best, z2)
                 for i in range(NZ):
                     z[i] = z2[i]
                 sigma += best
@@ -525,6 +636,9 @@ def run_lane(
                 rv = reset[s, bgi]
                 if not math.isnan(rv):
                     z[3] = rv
+                if n_kinks < n_kink_cap:
+                    _store_kink(kinks, n_kinks, tsw, z, A, B, c, s, ns, Ca, Cb, Dar, Dbr, h, xd, xdd)
+                    n_kinks += 1
                 s = ns
                 _deriv(A, B, c, s, z, z[IA], z[IB], xd)
                 t_prev = tsw
@@ -603,7 +717,7 @@ def run_lane(
 
 @_jit
 def run_population(
-    Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
+    Phi, GamH, aff, A, B, c, PX, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
     h, m, r0, n_steps, t_end, slot0, bound, cap,
     Ca, Da, Cb, Db, Tc, acc, flags, nsw,
 ):
@@ -615,7 +729,7 @@ def run_population(
     rm = np.zeros(0, np.int64)
     for i in range(Ca.shape[0]):
         f, ns, _ = run_lane(
-            Phi, GamH, aff, A, B, c, Mh, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
+            Phi, GamH, aff, A, B, c, PX, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
             h, m, r0, n_steps, t_end, slot0, bound, cap,
             Ca[i], Da[i], Cb[i], Db[i], Tc,
             acc[i], sw_t, sw_mode, False, rt, rx, rm, rt, rt, rt,

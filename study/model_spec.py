@@ -97,7 +97,7 @@ class PlantParams:
 class Numerics:
     """Settings of the default engine: step ``h`` (s), divergence bound (x r0), chatter cap."""
 
-    h: float = 0.0005
+    h: float = 0.001
     divergence_bound: float = 1000.0
     max_switches_per_step: int = 16
 

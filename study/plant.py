@@ -38,7 +38,7 @@ play. Each mode leaves through guards ``g(x) = 0``, crossed from ``g < 0``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -115,7 +115,7 @@ def _controller(variant, x, r, gains):
     return kp1 * c_out + kd1 * ki * e, kp * e, kd1
 
 
-@lru_cache(maxsize=None)
+@cache
 def symbolic_loop(backlash_model: str, variant: str) -> SymbolicLoop:
     """Build the symbolic hybrid closed loop (cached; parameters stay symbolic)."""
     check_backlash_model(backlash_model)
@@ -206,7 +206,7 @@ class ModeMatrices:
     resets: np.ndarray
 
 
-@lru_cache(maxsize=None)
+@cache
 def _matrix_functions(backlash_model: str, variant: str):
     """CasADi functions p -> per-mode matrices, and (p, gains) -> controller rows."""
     L = symbolic_loop(backlash_model, variant)

@@ -26,7 +26,12 @@ from .linear import max_real_poles
 from .metrics import METRIC_KEYS, from_accumulator
 from .model_spec import Model, load_model
 from .plant import (
-    GAIN_NAMES, STATE_NAMES, check_backlash_model, check_variant, controller_rows, param_vector,
+    GAIN_NAMES,
+    STATE_NAMES,
+    check_backlash_model,
+    check_variant,
+    controller_rows,
+    param_vector,
 )
 
 PLAY_READINGS = ("total", "half")
@@ -99,13 +104,15 @@ def _scenario(model, variant, backlash_model, backlash_deg, horizon, r0, play) -
 def _run(model: Model, sc: Scenario, G: np.ndarray, record: bool):
     p = param_vector(model.plant, sc.alpha)
     h = model.numerics.h
-    D = discretise(p, sc.backlash_model, h, sc.r0)
+    # a play of zero is the rigid gear: simulate it as such, not as endless chattering on the edge
+    dynamics = sc.backlash_model if sc.alpha > 0 else "none"
+    D = discretise(p, dynamics, h, sc.r0)
     n_steps = max(1, math.ceil(sc.horizon / h - 1e-9))
-    slot0 = 2 if sc.backlash_model == "none" else 1
-    Ca, Da, Cb, Db, _kd = controller_rows(sc.backlash_model, sc.variant, p, G)
+    slot0 = 2 if dynamics == "none" else 1
+    Ca, Da, Cb, Db, _kd = controller_rows(dynamics, sc.variant, p, G)
     bound = model.numerics.divergence_bound * sc.r0
     args = (
-        D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.Mh, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.GT,
+        D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.PX, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.GT,
         D.Ts_row, D.Ts0, D.H5, h, D.m, sc.r0, n_steps, sc.horizon, slot0, bound,
         model.numerics.max_switches_per_step,
     )

@@ -29,15 +29,6 @@ from study.errors import StudyError
 BACKLASH = ("none", "deadzone", "physical")
 
 
-@pytest.fixture(autouse=True)
-def _slow_gate(request):
-    """Tests marked slow run only with `-m slow` (or any -m naming slow) or ORACLE_SLOW=1."""
-    if request.node.get_closest_marker("slow"):
-        mexpr = request.config.getoption("markexpr", "") or ""
-        if "slow" not in mexpr and not os.environ.get("ORACLE_SLOW"):
-            pytest.skip("slow check: run with -m slow or ORACLE_SLOW=1")
-
-
 @pytest.fixture(scope="module")
 def model():
     return study.load_model()
@@ -155,9 +146,11 @@ def test_pade_realisation_is_the_pade_approximant(order):
 
 # ------------------------------------------------------------------ against the exact engine
 
-# measured: ITAE relative difference 6e-9 (none), 5e-8 (deadzone), 2e-7 (physical). The solve_ivp
-# oracle (exact delay) puts the CasADi engine within 3e-11 of it and the exact engine at those
-# values, i.e. the difference is the exact engine's discretisation error at h = 0.5 ms.
+# measured against the exact engine as it stood at 17:58 on 2026-12-14: ITAE relative difference
+# 1e-12 (none), 1e-11 (deadzone), 2e-11 (physical); against its version of 17:30 (cubic history,
+# no split at switches) 6e-9, 5e-8, 2e-7, and of 17:54 1e-12, 4e-7, 4e-7. The solve_ivp oracle
+# (exact delay, test_against_oracle) keeps the CasADi engine within 2e-11 throughout, so those
+# differences were the exact engine's. The bound is the contract's 1e-6.
 ITAE_TOL = 1e-6
 
 
@@ -253,14 +246,31 @@ def test_zero_play_is_rigid_contact(runs, model, bm):
 def test_divergence_stops(model):
     G = (100.0, 96.7149, 0.0, 0.0)  # linearised loop unstable
     e = study.simulate(model, "pi", G, "none", 1.0, 5.0)
-    c = simulate_casadi(model, "pi", G, "none", 1.0, 5.0)
+    # on the exact engine's grid, the first output time beyond the bound is the same
+    c = simulate_casadi(model, "pi", G, "none", 1.0, 5.0, output_dt=model.numerics.h)
     assert c.metrics["diverged"] and not c.metrics["stable"]
     assert c.metrics["itae"] is None and c.metrics["overshoot_pct"] is None
     assert c.metrics["t_diverged_s"] == pytest.approx(e.metrics["t_diverged_s"], abs=1e-9)
     assert c.t[-1] == pytest.approx(c.metrics["t_diverged_s"])
+    # the divergence event froze the state where |wm| or |wl| reached the bound
     bound = model.numerics.divergence_bound
-    assert abs(c.wm[-1]) > bound or abs(c.wl[-1]) > bound
-    assert np.all((np.abs(c.wm[:-1]) <= bound) & (np.abs(c.wl[:-1]) <= bound))
+    assert max(abs(c.wm[-1]), abs(c.wl[-1])) == pytest.approx(bound, rel=1e-6)
+    assert np.all((np.abs(c.wm[:-1]) < bound) & (np.abs(c.wl[:-1]) < bound))
+
+
+def test_fast_divergence_stops_before_overflow(model):
+    """series with Table 3 gains diverges within milliseconds; the event stops it before inf.
+
+    (Before the divergence event, a 0.5 s integrator call ran into inf here.) The times differ:
+    the exact delay diverges at 16.5 ms; Pade(5), whose feedthrough Dp = -1 passes the large
+    derivative signal b = (kd/Tc) w at once, at 2 ms (its closed loop has a pole at +4080 rad/s,
+    Pade(4) +676, Pade(6) +1000).
+    """
+    e = study.simulate(model, "series", None, "none", 1.0, 5.0)
+    c = simulate_casadi(model, "series", None, "none", 1.0, 5.0)
+    assert e.metrics["diverged"] and c.metrics["diverged"]
+    assert c.metrics["t_diverged_s"] < 0.02 and e.metrics["t_diverged_s"] < 0.02
+    assert np.all(np.isfinite(c.wm)) and np.all(np.isfinite(c.u)) and np.all(np.isfinite(c.Tm))
 
 
 @pytest.mark.parametrize("kw", [
@@ -279,7 +289,7 @@ def test_bad_input(model, kw):
 @pytest.mark.slow
 @pytest.mark.parametrize("bm", ["deadzone", "physical"])
 def test_population_matches_exact_engine(model, bm):
-    """+-30 % around Table 3: the same switches; ITAE within the exact engine's error (<= 3e-6 seen)."""
+    """+-30 % around Table 3: the same switches; ITAE agrees (1e-9 now; 3e-6 with the 17:30 exact engine)."""
     rng = np.random.default_rng(1)
     g0 = np.array(model.published_gains)
     worst = 0.0

@@ -81,3 +81,11 @@ def test_partial_last_step_and_other_amplitudes(model):
     assert r.t[-1] == pytest.approx(1.23456, abs=1e-15)
     r2 = study.simulate(model, "pi", PAPER_GAINS, "physical", r0=2.0)
     assert r2.params["r0"] == 2.0 and r2.metrics["itae"] != 2 * study.simulate(model).metrics["itae"]
+
+
+@pytest.mark.parametrize("bm", ["deadzone", "physical"])
+def test_zero_play_is_the_rigid_gear(model, bm):
+    r0 = study.simulate(model, "pi", PAPER_GAINS, "none")
+    r1 = study.simulate(model, "pi", PAPER_GAINS, bm, backlash_deg=0.0)
+    assert r1.metrics["itae"] == r0.metrics["itae"] and r1.metrics["n_switches"] == 0
+    assert not r1.metrics["chattering"]
