@@ -76,7 +76,111 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print the SPEC section 8 JSON object")
     sim.add_argument("--csv", metavar="FILE", help="write the trajectory (t, wm, wl, Ts, Tm, u, mode, ...)")
     sim.add_argument("--plot", metavar="FILE.png", help="plot speeds and torques, periods in the play shaded")
+    tune = sub.add_parser("tune", help="run the paper's GA (or a baseline optimiser) once, seeded")
+    _add_scenario(tune)
+    _add_optimiser(tune)
+    tune.add_argument("--seed", type=int, default=0, help="seed of the run (SeedSequence entropy, default 0)")
+    tune.add_argument("--json", action="store_true", help="print one JSON object")
+    tune.add_argument("--history", metavar="FILE", help="write the per-generation record (CSV)")
+
+    camp = sub.add_parser("campaign", help="a resumable grid of seeded runs into a folder")
+    camp.add_argument("--variants", default="pi", help="comma list of variants (default pi)")
+    camp.add_argument("--backlash-model", default="physical", help="comma list of backlash models")
+    camp.add_argument("--backlash-deg", default="1", help="comma list of backlash sizes in degrees")
+    camp.add_argument("--play", default="total", help="comma list of play readings: total, half")
+    camp.add_argument("--ga", default=None, help="comma list of GA readings: haupt, matlab (default: the model file's)")
+    camp.add_argument("--optimizer", default="ga", help="comma list: ga, de, nelder-mead, cma, pymoo-ga")
+    camp.add_argument("--seeds", default="0-9", help="seeds: ranges and lists, e.g. 0-49 or 0,3,7")
+    camp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    camp.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask distributed scheduler instead")
+    camp.add_argument("--out", required=True, help="output folder (resumed if it holds runs)")
+    camp.add_argument("--model", default=None, help="model file (default models/paper.toml)")
+    camp.add_argument("--horizon", type=float, default=None, help="simulated time in s (default 5)")
+    camp.add_argument("--budget", type=int, default=None, help="simulations per baseline run (default 4000)")
+    camp.add_argument("--population", type=int, default=None, help="override the GA population")
+    camp.add_argument("--generations", type=int, default=None, help="override the GA generations")
+    camp.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def _add_optimiser(p) -> None:
+    p.add_argument("--ga", default=None, help="GA reading: haupt (default) or matlab")
+    p.add_argument("--optimizer", default="ga", help="ga (default), de, nelder-mead, cma, pymoo-ga")
+    p.add_argument("--budget", type=int, default=None, help="simulations for a baseline optimiser (default 4000)")
+    p.add_argument("--population", type=int, default=None, help="override the GA population (Table 2: 40)")
+    p.add_argument("--generations", type=int, default=None, help="override the GA generations (Table 2: 100)")
+    p.add_argument("--mutation-rate", type=float, default=None, help="override the mutation rate (Table 2: 0.2)")
+
+
+def cmd_tune(args) -> int:
+    from .ga import GASettings
+    from .model_spec import load_model
+    from .objective import CachedObjective, Problem
+    from .optimizers import run_optimizer
+    from .simulation import _check_number, alpha_rad
+
+    model = load_model(args.model)
+    settings = GASettings.from_model(model, reading=args.ga, population=args.population,
+                                     generations=args.generations, mutation_rate=args.mutation_rate)
+    for name in ("horizon", "backlash_deg"):
+        if getattr(args, name) is not None:
+            _check_number(name, getattr(args, name), positive=(name == "horizon"))
+    alpha_rad(1.0, args.play)
+    problem = Problem.from_model(model, variant=args.variant, backlash_model=args.backlash_model,
+                                 backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0)
+    from .plant import check_backlash_model, check_variant
+
+    check_variant(problem.variant)
+    check_backlash_model(problem.backlash_model)
+    budget = int(model.ga.get("budget", 4000) if args.budget is None else args.budget)
+    if budget < 1:
+        raise StudyError(f"--budget must be >= 1, got {budget}")
+    res = run_optimizer(args.optimizer, CachedObjective(problem), settings, args.seed, budget)
+    d = {
+        "variant": problem.variant, "backlash_model": problem.backlash_model, "backlash_deg": problem.backlash_deg,
+        "play": problem.play, "horizon_s": problem.horizon, "r0": problem.r0, "ga": settings.reading,
+        "optimizer": args.optimizer, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, res.gains))),
+        **{k: (None if isinstance(v, float) and v != v else v) for k, v in res.metrics.items()},
+        "objective": res.objective, "seed": res.seed, "n_simulations": res.n_simulations, "wall_s": res.wall_s,
+    }
+    if args.history:
+        _atomic_write(Path(args.history), lambda tmp: res.history.to_csv(tmp, index=False))
+    if args.json:
+        print(json.dumps(d, allow_nan=False))
+    else:
+        g = d["gains"]
+        print(f"{d['optimizer']} ({d['ga']}) seed {d['seed']}: {d['variant']}, {d['backlash_model']} "
+              f"{d['backlash_deg']} deg")
+        print(f"  gains kp {g['kp']:.4f} ki {g['ki']:.4f} kp1 {g['kp1']:.4f} kd1 {g['kd1']:.4f}")
+        print(f"  ITAE {d['itae']:.6g}  overshoot {d['overshoot_pct']:.3f} %  objective {d['objective']:.6g}")
+        print(f"  {d['n_simulations']} simulations in {d['wall_s']:.2f} s")
+    return 0
+
+
+def cmd_campaign(args) -> int:
+    from .campaign import parse_list, parse_seeds, run_campaign, summarise
+    from .model_spec import load_model
+
+    model = load_model(args.model)
+    gas = parse_list(args.ga, ("haupt", "matlab"), "ga") if args.ga else [str(model.ga.get("reading", "haupt"))]
+    try:
+        degs = [float(x) for x in parse_list(args.backlash_deg, name="backlash-deg")]
+    except ValueError:
+        raise StudyError(f"--backlash-deg must be numbers, got {args.backlash_deg!r}") from None
+    df = run_campaign(
+        args.out, args.model, variants=parse_list(args.variants, name="variants"),
+        backlash_models=parse_list(args.backlash_model, name="backlash-model"), backlash_degs=degs,
+        plays=parse_list(args.play, ("total", "half"), "play"), gas=gas,
+        optimizers=parse_list(args.optimizer, name="optimizer"), seeds=parse_seeds(args.seeds),
+        horizon=args.horizon, budget=args.budget, workers=args.workers, scheduler=args.scheduler,
+        progress=not args.no_progress,
+        ga_overrides={"population": args.population, "generations": args.generations},
+    )
+    summary = summarise(df)
+    with __import__("pandas").option_context("display.width", 200, "display.max_columns", 30):
+        print(summary.to_string(index=False, float_format=lambda v: f"{v:.5g}"))
+    print(f"{len(df)} runs in {args.out}: results.parquet, results.csv, manifest.json")
+    return 0
 
 
 def _print_summary(d: dict) -> None:
@@ -124,6 +228,10 @@ def main(argv=None) -> int:
             return 2
         if args.command == "simulate":
             return cmd_simulate(args)
+        if args.command == "tune":
+            return cmd_tune(args)
+        if args.command == "campaign":
+            return cmd_campaign(args)
         raise StudyError(f"unknown command {args.command!r}")
     except StudyError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)

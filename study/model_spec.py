@@ -58,7 +58,19 @@ PUBLISHED_KEYS = {
     "overshoot_limit_pct": "%",
 }
 BACKLASH_MODELS = ("none", "deadzone", "physical")
-STRING_KEYS = {"backlash.model"}
+STRING_KEYS = {"backlash.model", "ga.reading", "ga.initial"}
+LIST_KEYS = {"ga.lower", "ga.upper"}
+GA_KEYS = {
+    "reading": ("-", False), "population": ("-", True), "selection_rate": ("-", True),
+    "mutation_rate": ("-", False), "generations": ("-", True), "lower": ("kp, ki, kp1, kd1", False),
+    "upper": ("kp, ki, kp1, kd1", True), "initial": ("-", False), "overshoot_limit_pct": ("%", True),
+    "penalty_infeasible": ("-", True), "penalty_unstable": ("-", True), "matlab_elite_count": ("-", False),
+    "matlab_crossover_fraction": ("-", False), "budget": ("simulations", True),
+}
+TARGET_KEYS = {
+    "ci_population": ("-", True), "ci_generations": ("-", True), "ci_seed": ("-", False),
+    "ci_itae_max": ("rad*s/s", True),
+}
 SECTIONS = ("meta", "plant", "backlash", "scenario", "numerics", "published", "ga", "targets")
 
 
@@ -151,6 +163,9 @@ def _entry(path: str, section: str, key: str, raw: Any, unit: str, positive: boo
         sources[f"{section}.{key}"] = str(raw["source"])
     if isinstance(value, str) and f"{section}.{key}" in STRING_KEYS:
         return value
+    if isinstance(value, list) and f"{section}.{key}" in LIST_KEYS:
+        return [_entry(path, section, f"{key}[{i}]", {"value": v, "unit": unit}, unit, positive, {})
+                for i, v in enumerate(value)]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise StudyError(f"{where} must be a number, got {value!r}")
     value = float(value)
@@ -240,7 +255,7 @@ def load_model(path: str | Path | None = None) -> Model:
         horizon=scenario.get("horizon", 5.0),
         numerics=numerics,
         published=published,
-        ga=dict(data.get("ga", {})),
-        targets=dict(data.get("targets", {})),
+        ga=_section(spath, data, "ga", GA_KEYS, False, sources),
+        targets=_section(spath, data, "targets", TARGET_KEYS, False, sources),
         sources=sources,
     )
