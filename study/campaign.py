@@ -98,6 +98,8 @@ def parse_seeds(text: str) -> list[int]:
                 out.extend(range(a, b + 1))
             else:
                 out.append(int(part))
+    except StudyError:
+        raise
     except ValueError:
         raise StudyError(f"--seeds must be integers or ranges like 0-49, got {text!r}") from None
     if any(s < 0 for s in out):

@@ -1,0 +1,91 @@
+"""Campaigns: bit-identical on 1 or 2 workers and on Dask, resumable after kill -9, never mixing settings."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pandas as pd
+import pytest
+
+from study.campaign import parse_seeds, run_campaign
+
+SMALL = {"population": 8, "generations": 3}
+GRID = dict(variants=("pi", "feedback"), seeds=(0, 1, 2), optimizers=("ga",), ga_overrides=SMALL, progress=False)
+
+
+def table(df):
+    return df.drop(columns=["wall_s"]).sort_values("key").reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    return table(run_campaign(tmp_path_factory.mktemp("ref"), workers=1, **GRID))
+
+
+def test_two_workers_give_the_same_bits(tmp_path, reference):
+    pd.testing.assert_frame_equal(table(run_campaign(tmp_path, workers=2, **GRID)), reference)
+
+
+def test_dask_cluster_gives_the_same_bits(tmp_path, reference):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        df = run_campaign(tmp_path, scheduler=cluster.scheduler_address, **GRID)
+    pd.testing.assert_frame_equal(table(df), reference)
+
+
+def test_outputs_and_manifest(tmp_path, reference):
+    run_campaign(tmp_path, workers=1, **GRID)
+    df = pd.read_parquet(tmp_path / "results.parquet")
+    assert len(df) == 6 and set(df["variant"]) == {"pi", "feedback"}
+    for col in ("variant", "backlash_model", "backlash_deg", "ga", "optimizer", "seed", "kp", "ki", "kp1", "kd1",
+                "objective", "itae", "overshoot_pct", "rise_time_s", "n_simulations", "wall_s"):
+        assert col in df.columns
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    assert m["model_sha256"] and m["packages"]["casadi"] == "3.8.2" and m["settings"]["population"] == 8
+    assert len(list((tmp_path / "histories").glob("*.csv"))) == 6
+    # a second call computes nothing
+    run_campaign(tmp_path, workers=1, **GRID)
+    assert json.loads((tmp_path / "manifest.json").read_text())["n_computed_now"] == 0
+
+
+def test_changed_settings_are_not_mixed_with_old_results(tmp_path, reference):
+    run_campaign(tmp_path, workers=1, **GRID)
+    other = dict(GRID, ga_overrides={"population": 8, "generations": 2})
+    df = run_campaign(tmp_path, workers=1, **other)
+    assert json.loads((tmp_path / "manifest.json").read_text())["n_computed_now"] == 6
+    assert (table(df)["n_simulations"] <= reference["n_simulations"]).all()
+
+
+def test_a_corrupt_run_file_is_recomputed(tmp_path, reference):
+    run_campaign(tmp_path, workers=1, **GRID)
+    victim = sorted((tmp_path / "runs").glob("*.json"))[0]
+    victim.write_text('{"hash": "tru')  # as a crash mid-write would leave it, were writes not atomic
+    df = run_campaign(tmp_path, workers=1, **GRID)
+    assert json.loads((tmp_path / "manifest.json").read_text())["n_computed_now"] == 1
+    pd.testing.assert_frame_equal(table(df), reference)
+
+
+def test_resume_after_kill_9_gives_identical_results(tmp_path, reference):
+    cmd = [sys.executable, "-m", "study", "campaign", "--variants", "pi,feedback", "--seeds", "0-2",
+           "--population", "8", "--generations", "3", "--workers", "1", "--no-progress", "--out", str(tmp_path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((tmp_path / "runs").glob("*.json"))) < 2:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list((tmp_path / "runs").glob("*.json")))
+    assert 2 <= done < 6, "the kill should land mid-campaign"
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    assert m["n_computed_now"] == 6 - done
+    pd.testing.assert_frame_equal(table(pd.read_parquet(tmp_path / "results.parquet")), reference)
+
+
+def test_seed_lists():
+    assert parse_seeds("0-3,7,2") == [0, 1, 2, 3, 7]

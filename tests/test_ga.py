@@ -1,0 +1,136 @@
+"""The GA of Table 2 and the baselines: optimum finding, determinism, constraints, bad settings."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import study
+from study.ga import GASettings, run_ga
+from study.objective import CachedObjective, Problem
+from study.optimizers import OPTIMIZERS, run_optimizer
+
+MODEL = study.load_model()
+
+
+class Toy:
+    """A known optimum inside the bounds: a shifted, scaled sphere."""
+
+    def __init__(self, opt, scale):
+        self.opt, self.scale, self.n_simulations, self.cache = np.asarray(opt), np.asarray(scale), 0, {}
+
+    def __call__(self, G):
+        G = np.atleast_2d(G)
+        self.n_simulations += len(G)
+        J = np.sum(((G - self.opt) / self.scale) ** 2, axis=1)
+        for g, j in zip(G, J):
+            self.cache[g.tobytes()] = j
+        return J
+
+    def metrics(self, g):
+        return {"itae": float(self.cache[np.asarray(g).tobytes()]), "overshoot_pct": 0.0}
+
+
+@pytest.mark.parametrize("reading", ["haupt", "matlab"])
+def test_ga_finds_a_known_optimum(reading):
+    s = GASettings.from_model(MODEL, reading=reading)
+    opt = np.array([30.0, 50.0, 5.0, 0.7])
+    scale = np.array(s.upper) - np.array(s.lower)
+    res = run_ga(Toy(opt, scale), s, seed=3)
+    assert np.all(np.abs(res.gains - opt) / scale < 0.02)
+    assert res.history["best_objective"].is_monotonic_decreasing
+
+
+def test_same_seed_same_bits_other_seed_differs():
+    s = GASettings.from_model(MODEL, population=10, generations=4)
+    f = lambda: CachedObjective(Problem.from_model(MODEL, variant="pi"))  # noqa: E731
+    a, b, c = run_ga(f(), s, 7), run_ga(f(), s, 7), run_ga(f(), s, 8)
+    assert np.array_equal(a.gains, b.gains) and a.objective == b.objective
+    pd.testing.assert_frame_equal(a.history, b.history)
+    assert not np.array_equal(a.gains, c.gains)
+
+
+def test_kept_genomes_are_not_simulated_again():
+    s = GASettings.from_model(MODEL, population=12, generations=6)
+    res = run_ga(CachedObjective(Problem.from_model(MODEL, variant="pi")), s, 0)
+    # 12 at the start, then at most the 6 children + the mutated rows per generation
+    assert res.n_simulations < 12 * 7
+    assert res.history["n_simulations"].iloc[-1] == res.n_simulations
+
+
+def test_over_the_limit_never_beats_feasible_and_penalties_are_finite():
+    P = Problem.from_model(MODEL)
+    df = pd.DataFrame({
+        "itae": [0.5, 0.01, np.nan, 12000.0, 0.02], "overshoot_pct": [5.0, 25.0, np.nan, 10.0, 19.999],
+        "stable": [True, True, False, True, False],
+    })
+    J = P.objective(df)
+    assert np.all(np.isfinite(J))
+    assert J[1] > max(J[0], J[3])  # overshoot 25 % with ITAE 0.01 loses to every feasible candidate
+    assert J[2] == J[4] == P.penalty_unstable > J[1]
+    assert J[0] == 0.5 and J[3] == 12000.0
+    # on real simulations: unstable gains get the finite penalty
+    f = CachedObjective(P)
+    Jr = f(np.array([MODEL.published_gains, [100.0, 200.0, 20.0, 2.0]]))
+    assert np.all(np.isfinite(Jr)) and Jr[0] < P.penalty_infeasible
+
+
+@pytest.mark.parametrize("name", [o for o in OPTIMIZERS if o != "ga"])
+def test_baselines_respect_budget_and_bounds(name):
+    s = GASettings.from_model(MODEL)
+    f = CachedObjective(Problem.from_model(MODEL, variant="feedback"))
+    res = run_optimizer(name, f, s, seed=1, budget=120)
+    assert res.n_simulations <= 120 + s.population  # a batch may finish past the budget
+    assert np.all(res.gains >= np.array(s.lower)) and np.all(res.gains <= np.array(s.upper))
+    assert np.isfinite(res.objective)
+    again = run_optimizer(name, CachedObjective(Problem.from_model(MODEL, variant="feedback")), s, seed=1, budget=120)
+    assert np.array_equal(res.gains, again.gains)
+
+
+def test_ci_target_a_short_seeded_run_meets_the_design_spec():
+    t = MODEL.targets
+    s = GASettings.from_model(MODEL, population=int(t["ci_population"]), generations=int(t["ci_generations"]))
+    res = run_ga(CachedObjective(Problem.from_model(MODEL, variant="pi")), s, int(t["ci_seed"]))
+    assert res.metrics["overshoot_pct"] < MODEL.ga["overshoot_limit_pct"]
+    assert res.metrics["itae"] <= t["ci_itae_max"]
+
+
+def run_cli(*argv):
+    return subprocess.run([sys.executable, "-m", "study", *argv], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["tune", "--population", "1"], "population must be at least 2"),
+        (["tune", "--mutation-rate", "1.5"], "mutation rate must be in [0, 1]"),
+        (["tune", "--optimizer", "simplex"], "unknown optimiser 'simplex'"),
+        (["tune", "--ga", "darwin"], "unknown GA reading 'darwin'"),
+        (["campaign", "--out", "/tmp/x", "--seeds", "5-1"], "reversed"),
+        (["campaign", "--out", "/tmp/x", "--variants", "pid"], "unknown variant"),
+    ],
+)
+def test_bad_settings_exit_2_with_one_line(argv, needle):
+    out = run_cli(*argv)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], out.stderr
+
+
+def test_reversed_bounds_in_a_model_file(tmp_path):
+    text = MODEL.path and open(MODEL.path).read()
+    bad = tmp_path / "m.toml"
+    bad.write_text(text.replace("lower = { value = [0.01, 0.01, 0.01, 0.001]", "lower = { value = [200.0, 0.01, 0.01, 0.001]"))
+    out = run_cli("tune", "--model", str(bad))
+    assert out.returncode == 2 and "bounds reversed" in out.stderr
+
+
+def test_tune_json():
+    out = run_cli("tune", "--seed", "0", "--population", "8", "--generations", "2", "--json")
+    d = json.loads(out.stdout)
+    assert set(d["gains"]) == {"kp", "ki", "kp1", "kd1"}
+    for k in ("itae", "overshoot_pct", "rise_time_s", "objective", "seed", "n_simulations", "wall_s"):
+        assert k in d
