@@ -32,6 +32,7 @@ lint: $(STAMP) ## ruff on the code and tests
 
 bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one run
 	$(PY) bench/bench_simulate.py
+	$(PY) bench/bench_ga.py
 
 lock: ## re-pin requirements.lock from pyproject.toml (needs the network)
 	rm -rf /tmp/backlash-lock && $(PYTHON) -m venv /tmp/backlash-lock

@@ -292,18 +292,19 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
                 if bar:
                     bar.update(1)
         else:
-            with ProcessPoolExecutor(max_workers=workers) as ex:
+            ex = ProcessPoolExecutor(max_workers=workers)
+            try:
                 futs = {ex.submit(execute_run, s, settings): s for s in todo}
-                try:
-                    for fut in as_completed(futs):
-                        s = futs[fut]
-                        rows[s.key] = _store(out, s, hashes[s.key], fut.result())
-                        if bar:
-                            bar.update(1)
-                except KeyboardInterrupt:
-                    for f in futs:
-                        f.cancel()
-                    raise
+                for fut in as_completed(futs):
+                    s = futs[fut]
+                    rows[s.key] = _store(out, s, hashes[s.key], fut.result())
+                    if bar:
+                        bar.update(1)
+            except BaseException:
+                # do not wait for the queued runs: what finished is on disk, a rerun resumes
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
+            ex.shutdown(wait=True)
     finally:
         if bar:
             bar.close()

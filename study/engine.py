@@ -48,7 +48,8 @@ def _basis(sv):
 _GL_S = 0.5 + 0.5 * _GL_X  # nodes on [0, 1]
 _GL_B = np.stack([_basis(sv) for sv in _GL_S])  # (4 nodes, 4 Hermite basis values)
 
-_jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
+# error_model "numpy": a division by zero gives inf/NaN (caught as divergence), never an exception
+_jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy")
 
 
 @_jit
@@ -621,7 +622,9 @@ def run_lane(
                     if ip < nb and sigma < dmax:
                         ip += 1
                         nxt = bp[ip] if ip < nb else 1.0
-                        _set_piece(pdat, ip, nxt - sigma, H5, h, z, tmp)
+                        # a piece of zero length (two switches at one instant) carries nothing
+                        if nxt - sigma > 1e-12:
+                            _set_piece(pdat, ip, nxt - sigma, H5, h, z, tmp)
                         continue
                     break
                 _advance(PX, s, K[s], z, best, z2)

@@ -71,6 +71,7 @@ class CachedObjective:
     problem: Problem
     cache: dict = field(default_factory=dict)
     n_simulations: int = 0
+    n_chattering: int = 0
 
     def __call__(self, G: np.ndarray) -> np.ndarray:
         G = np.atleast_2d(np.asarray(G, dtype=float))
@@ -88,6 +89,7 @@ class CachedObjective:
             for i, j, rec in zip(todo, J, recs):
                 self.cache[keys[i]] = (float(j), rec)
             self.n_simulations += len(todo)
+            self.n_chattering += int(df["chattering"].sum())
         return np.array([self.cache[k][0] for k in keys])
 
     def metrics(self, g: np.ndarray) -> dict:

@@ -134,3 +134,10 @@ def test_tune_json():
     assert set(d["gains"]) == {"kp", "ki", "kp1", "kd1"}
     for k in ("itae", "overshoot_pct", "rise_time_s", "objective", "seed", "n_simulations", "wall_s"):
         assert k in d
+
+
+def test_two_switches_at_one_instant_do_not_break_a_run():
+    # seed 3 of the Table-2 GA (pi, physical) meets a candidate whose gear switches twice at
+    # one instant; the delayed input then has a piece of zero length (once a ZeroDivisionError)
+    res = run_ga(CachedObjective(Problem.from_model(MODEL, variant="pi")), GASettings.from_model(MODEL), 3)
+    assert np.isfinite(res.objective) and res.metrics["overshoot_pct"] < 20

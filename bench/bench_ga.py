@@ -1,0 +1,93 @@
+"""Cost of the GA and of a campaign beside the simulator's own cost (``make bench``).
+
+1. One full Table-2 GA run (Haupt reading, pi, physical backlash 1 deg, 5 s):
+   wall time, simulations, the time spent inside the batched evaluation, and
+   the GA's own overhead as a share of it.
+2. A 50-seed campaign of one variant on 2 worker processes (a fresh folder):
+   wall time and runs per minute.
+
+Writes ``bench/results/ga.csv`` and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+import study
+from study.campaign import run_campaign
+from study.ga import GASettings, run_ga
+from study.objective import CachedObjective, Problem
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class TimedObjective(CachedObjective):
+    """The GA's objective, timing what it spends simulating."""
+
+    t_eval = 0.0
+
+    def __call__(self, G):
+        t0 = time.perf_counter()
+        try:
+            return super().__call__(G)
+        finally:
+            self.t_eval += time.perf_counter() - t0
+
+
+def main():
+    model = study.load_model()
+    settings = GASettings.from_model(model)
+    problem = Problem.from_model(model, variant="pi")
+    run_ga(TimedObjective(problem), GASettings.from_model(model, population=4, generations=1), 0)  # compile
+    runs = []
+    for seed in (0, 1, 2):
+        f = TimedObjective(problem)
+        res = run_ga(f, settings, seed)
+        runs.append((res.wall_s, f.t_eval, res.n_simulations))
+    wall = sorted(r[0] for r in runs)[1]
+    t_eval = sorted(r[1] for r in runs)[1]
+    n_sim = sorted(r[2] for r in runs)[1]
+    overhead = (wall - t_eval) / t_eval
+
+    seeds = int(os.environ.get("BENCH_CAMPAIGN_SEEDS", "50"))
+    out = Path(tempfile.mkdtemp(prefix="bench-campaign-"))
+    try:
+        t0 = time.perf_counter()
+        df = run_campaign(out, variants=("pi",), seeds=tuple(range(seeds)), workers=2, progress=False)
+        t_camp = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    rows = [
+        ("GA run (Table 2, haupt), wall", wall, n_sim),
+        ("  of which batched evaluation", t_eval, n_sim),
+        ("  per simulation inside the GA", t_eval / n_sim, 1),
+        ("  GA overhead / evaluation", overhead, None),
+        (f"campaign: {seeds} seeds of pi on 2 workers, wall", t_camp, int(df["n_simulations"].sum())),
+    ]
+    res_df = pd.DataFrame(rows, columns=["what", "value", "simulations"])
+    dest = ROOT / "bench" / "results"
+    dest.mkdir(parents=True, exist_ok=True)
+    tmp = dest / ".ga.csv.tmp"
+    res_df.to_csv(tmp, index=False)
+    os.replace(tmp, dest / "ga.csv")
+    print()
+    print("| GA and campaign | value | simulations |")
+    print("|---|---|---|")
+    print(f"| one Table-2 GA run (median of 3 seeds) | {wall:.2f} s | {n_sim} |")
+    print(f"| time in batched evaluation | {t_eval:.2f} s | {n_sim} |")
+    print(f"| per simulation inside the GA | {t_eval / n_sim * 1e3:.3f} ms | |")
+    print(f"| GA's own overhead | {overhead * 100:.1f} % of evaluation | |")
+    print(f"| {seeds}-seed campaign, pi, 2 workers | {t_camp:.1f} s ({seeds / t_camp * 60:.0f} runs/min) | "
+          f"{int(df['n_simulations'].sum())} |")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
