@@ -38,7 +38,7 @@ play. Each mode leaves through guards ``g(x) = 0``, crossed from ``g < 0``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 
 import casadi as ca
 import numpy as np
@@ -239,7 +239,13 @@ def _matrix_functions(backlash_model: str, variant: str):
 
 
 def mode_matrices(backlash_model: str, variant: str, p: np.ndarray) -> dict[int, ModeMatrices]:
-    """Numeric matrices of every mode, by CasADi differentiation of the model."""
+    """Numeric matrices of every mode, by CasADi differentiation of the model (cached)."""
+    return _mode_matrices(backlash_model, variant, tuple(float(v) for v in p))
+
+
+@lru_cache(maxsize=256)
+def _mode_matrices(backlash_model: str, variant: str, p: tuple) -> dict[int, ModeMatrices]:
+    p = np.array(p)
     funcs, _ = _matrix_functions(backlash_model, variant)
     L = symbolic_loop(backlash_model, variant)
     out = {}
@@ -253,15 +259,19 @@ def mode_matrices(backlash_model: str, variant: str, p: np.ndarray) -> dict[int,
     return out
 
 
+@lru_cache(maxsize=64)
+def _ctrl_map(backlash_model: str, variant: str, n: int):
+    return _matrix_functions(backlash_model, variant)[1].map(n)
+
+
 def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.ndarray):
     """Rows of the delayed signals for gain sets ``gains`` (shape (n, 4)).
 
     Returns ``Ca, Da, Cb, Db, kd`` with ``a = Ca @ x + Da * r`` and
     ``b = Cb @ x + Db * r``; shapes (n, 6), (n,), (n, 6), (n,), (n,).
     """
-    _, ctrl = _matrix_functions(backlash_model, variant)
     gains = np.atleast_2d(np.asarray(gains, dtype=float))
     n = gains.shape[0]
-    fm = ctrl.map(n)
+    fm = _ctrl_map(backlash_model, variant, n)
     Ca, Da, Cb, Db, kd = (np.array(v, dtype=float) for v in fm(p, gains.T))
     return Ca.reshape(n, N_STATES), Da.ravel(), Cb.reshape(n, N_STATES), Db.ravel(), kd.ravel()

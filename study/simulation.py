@@ -224,18 +224,20 @@ def simulate(model: Model | str | None = None, variant: str = "pi", gains=None, 
         raise StudyError("simulate takes one gain set; use evaluate for many")
     sc = _scenario(model, variant, backlash_model, backlash_deg, horizon, r0, play)
     args, (Ca, Da, Cb, Db), n_steps = _run(model, sc, G, record=True)
-    cap = n_steps + 1 + 200000
-    rec_t = np.zeros(cap)
-    rec_x = np.zeros((cap, 6))
-    rec_mode = np.zeros(cap, np.int64)
-    rec_Ts, rec_Tm, rec_u = np.zeros(cap), np.zeros(cap), np.zeros(cap)
-    sw_t = np.zeros(200000)
-    sw_m = np.zeros(200000, np.int64)
-    acc = np.zeros(engine.N_ACC)
-    flags, nsw, nrec = engine.run_lane(
-        *args, Ca[0], Da[0], Cb[0], Db[0], model.plant.Tc, acc, sw_t, sw_m,
-        True, rec_t, rec_x, rec_mode, rec_Ts, rec_Tm, rec_u,
-    )
+    extra = 2 * n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
+    while True:
+        cap = n_steps + 1 + extra
+        rec_t, rec_x, rec_mode = np.zeros(cap), np.zeros((cap, 6)), np.zeros(cap, np.int64)
+        rec_Ts, rec_Tm, rec_u = np.zeros(cap), np.zeros(cap), np.zeros(cap)
+        sw_t, sw_m = np.zeros(extra), np.zeros(extra, np.int64)
+        acc = np.zeros(engine.N_ACC)
+        flags, nsw, nrec = engine.run_lane(
+            *args, Ca[0], Da[0], Cb[0], Db[0], model.plant.Tc, acc, sw_t, sw_m,
+            True, rec_t, rec_x, rec_mode, rec_Ts, rec_Tm, rec_u,
+        )
+        if not (flags & engine.TRUNCATED or nsw > extra) or extra > 10**8:
+            break
+        extra *= 8
     stable_lin = bool(max_real_poles(model.plant, variant, G)[0] < 0.0)
     metrics = _finalise(acc, flags, nsw, sc, stable_lin)
     X = rec_x[:nrec]
