@@ -218,15 +218,33 @@ def acc_init(acc):
 
 @_jit
 def _advance(PX, s, K, z, delta, out):
-    """out = exp(M delta h) z: the state by the Taylor rows PX, the inputs by a polynomial shift."""
+    """out = exp(M delta h) z: the state by the Taylor rows PX, the inputs by a polynomial shift.
+
+    The series is summed forward and stopped once two terms in a row are below
+    1e-17 of the sum (terms shrink like (|lambda| h delta)^k / k!); K caps it.
+    """
     for i in range(6):
         out[i] = 0.0
-    for k in range(K, -1, -1):
+    dk = 1.0
+    small = 0
+    for k in range(K + 1):
+        tmax = 0.0
+        omax = 0.0
         for i in range(6):
             v = 0.0
             for j in range(NZ):
                 v += PX[s, k, i, j] * z[j]
-            out[i] = out[i] * delta + v
+            v *= dk
+            out[i] += v
+            tmax = max(tmax, abs(v))
+            omax = max(omax, abs(out[i]))
+        if tmax <= 1e-17 * omax:
+            small += 1
+            if small == 2:
+                break
+        else:
+            small = 0
+        dk *= delta
     for o in (IA, IB):
         # moving coefficients: d_i(delta) = sum_j C(j, i) c_j delta^(j - i)
         for i in range(NC):
@@ -292,9 +310,11 @@ def _first_crossing(coef, K, dmax, eps):
         if v >= 0.0:
             return _poly_root(coef, K, xp, x)
         d = _poly_d(coef, K, x)
-        if dp > 0.0 and d < 0.0:  # an interior maximum: does it reach zero?
+        # an interior maximum: does it reach zero? (skip when the Hermite bound is far below)
+        w = x - xp
+        if dp > 0.0 and d < 0.0 and max(vp, v) + 0.5 * w * (dp - d) >= 0.0:
             lo, hi = xp, x
-            for _ in range(60):
+            for _ in range(50):
                 mid = 0.5 * (lo + hi)
                 if _poly_d(coef, K, mid) > 0.0:
                     lo = mid
@@ -487,6 +507,34 @@ def run_lane(
     s = slot0
     Dar = Da * r0
     Dbr = Db * r0
+    # the lane's rows for the signals' curvatures: a'' = Ca (A x' + B u') in each mode
+    CaA = np.zeros((3, 6))
+    CbA = np.zeros((3, 6))
+    CaB = np.zeros((3, 2))
+    CbB = np.zeros((3, 2))
+    for sl in range(3):
+        for jj in range(6):
+            va = 0.0
+            vb = 0.0
+            for i in range(6):
+                va += Ca[i] * A[sl, i, jj]
+                vb += Cb[i] * A[sl, i, jj]
+            CaA[sl, jj] = va
+            CbA[sl, jj] = vb
+        for u in range(2):
+            va = 0.0
+            vb = 0.0
+            for i in range(6):
+                va += Ca[i] * B[sl, i, u]
+                vb += Cb[i] * B[sl, i, u]
+            CaB[sl, u] = va
+            CbB[sl, u] = vb
+    # variants without a derivative path (pi) have b = 0: skip its half of the work
+    has_b = Dbr != 0.0
+    for i in range(6):
+        if Cb[i] != 0.0:
+            has_b = True
+    nin = 2 * NC if has_b else NC
     # t = 0+: the error has stepped, the delayed signals are still zero
     _end_slopes(A, B, c, s, x, 0.0, 0.0, 0.0, 0.0, xdR, xddR)
     ra[0, RV] = _dot6(Ca, x) + Dar
@@ -550,7 +598,7 @@ def run_lane(
                 v = aff[s, i]
                 for jj in range(n):
                     v += Phi[s, i, jj] * x[jj]
-                for jj in range(2 * NC):
+                for jj in range(nin):
                     v += GamH[s, i, jj] * data[jj]
                 xn[i] = v
             _deriv(A, B, c, s, xn, u0e, u1e, xd)
@@ -601,13 +649,19 @@ def run_lane(
                 if nstep_sw < cap and rem > 0.0:
                     Ks = K[s]
                     for gi in range(ng[s]):
+                        cmax = 0.0
                         for kk in range(Ks + 1):
                             v = 0.0
                             for jj in range(NZ):
                                 v += GT[s, gi, kk, jj] * z[jj]
                             coef[kk] = v
+                            cmax = max(cmax, abs(v))
+                        # the guard's effective degree on [0, 1]: drop negligible high terms
+                        Ke = Ks
+                        while Ke > 3 and abs(coef[Ke]) <= 1e-18 * cmax:
+                            Ke -= 1
                         # a guard starts at zero right after a switch: look just past it
-                        xr = _first_crossing(coef, Ks, rem, 1e-9 * rem)
+                        xr = _first_crossing(coef, Ke, rem, 1e-9 * rem)
                         if xr >= 0.0 and (best < 0.0 or xr < best):
                             best = xr
                             bgi = gi
@@ -670,7 +724,11 @@ def run_lane(
             u1e = z[IB]
             du0e = z[IA + 1] / h
             du1e = z[IB + 1] / h
-        _end_slopes(A, B, c, s, xn, u0e, u1e, du0e, du1e, xd, xdd)
+        if slow:
+            _deriv(A, B, c, s, xn, u0e, u1e, xd)
+        # curvatures of the delayed signals at the new grid point, by the lane's rows
+        aSL = h2 * (_rdot(CaA, s, xd) + CaB[s, 0] * du0e + CaB[s, 1] * du1e)
+        bSL = h2 * (_rdot(CbA, s, xd) + CbB[s, 0] * du0e + CbB[s, 1] * du1e) if has_b else 0.0
         t1 = tk + dmax * h
         accumulate(acc, t_prev, t1, y_prev, xn[1], dy_prev, xd[1], r0)
         for i in range(n):
@@ -680,20 +738,24 @@ def run_lane(
         # the register holds both one-sided values of each grid point
         if jn == 0 or (jn > 0 and (ra[jn, RFL] != ra[jn, RFR] or rb[jn, RFL] != rb[jn, RFR])):
             _end_slopes(A, B, c, s, x, ra[jn, RV], rb[jn, RV], ra[jn, RFR] / h, rb[jn, RFR] / h, xdR, xddR)
+            aSR = h2 * _dot6(Ca, xddR)
+            bSR = h2 * _dot6(Cb, xddR)
         else:
             for i in range(n):
                 xdR[i] = xd[i]
-                xddR[i] = xdd[i]
+            aSR = aSL
+            bSR = bSL
         ra[k + 1, RV] = _dot6(Ca, x) + Dar
-        rb[k + 1, RV] = _dot6(Cb, x) + Dbr
         ra[k + 1, RFL] = h * _dot6(Ca, xd)
-        rb[k + 1, RFL] = h * _dot6(Cb, xd)
         ra[k + 1, RFR] = h * _dot6(Ca, xdR)
-        rb[k + 1, RFR] = h * _dot6(Cb, xdR)
-        ra[k + 1, RSL] = h2 * _dot6(Ca, xdd)
-        rb[k + 1, RSL] = h2 * _dot6(Cb, xdd)
-        ra[k + 1, RSR] = h2 * _dot6(Ca, xddR)
-        rb[k + 1, RSR] = h2 * _dot6(Cb, xddR)
+        ra[k + 1, RSL] = aSL
+        ra[k + 1, RSR] = aSR
+        if has_b:
+            rb[k + 1, RV] = _dot6(Cb, x) + Dbr
+            rb[k + 1, RFL] = h * _dot6(Cb, xd)
+            rb[k + 1, RFR] = h * _dot6(Cb, xdR)
+            rb[k + 1, RSL] = bSL
+            rb[k + 1, RSR] = bSR
         t_prev = t1
         y_prev = x[1]
         dy_prev = xdR[1]
