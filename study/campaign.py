@@ -42,7 +42,7 @@ from .ga import READINGS, GASettings
 from .model_spec import load_model
 from .objective import GENES, CachedObjective, Problem
 from .optimizers import OPTIMIZERS, run_optimizer
-from .plant import VARIANTS, check_backlash_model, check_variant
+from .plant import check_backlash_model, check_variant
 
 RESULT_COLUMNS = (
     "variant", "backlash_model", "backlash_deg", "play", "ga", "optimizer", "seed",
@@ -337,4 +337,3 @@ def summarise(df: pd.DataFrame) -> pd.DataFrame:
     ).reset_index()
 
 
-VARIANT_NAMES = VARIANTS
