@@ -646,7 +646,7 @@ def run_lane(
                 rem = end_piece - sigma
                 best = -1.0
                 bgi = -1
-                if nstep_sw < cap and rem > 0.0:
+                if rem > 0.0:
                     Ks = K[s]
                     for gi in range(ng[s]):
                         cmax = 0.0
@@ -665,8 +665,10 @@ def run_lane(
                         if xr >= 0.0 and (best < 0.0 or xr < best):
                             best = xr
                             bgi = gi
-                elif nstep_sw >= cap:
+                if best >= 0.0 and nstep_sw >= cap:
+                    # a switch beyond the cap of this step: flag it; it is taken at the next step
                     flags |= CHATTER
+                    best = -1.0
                 if best < 0.0:
                     if rem > 0.0:
                         _advance(PX, s, K[s], z, rem, z2)

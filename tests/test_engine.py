@@ -89,3 +89,16 @@ def test_zero_play_is_the_rigid_gear(model, bm):
     r1 = study.simulate(model, "pi", PAPER_GAINS, bm, backlash_deg=0.0)
     assert r1.metrics["itae"] == r0.metrics["itae"] and r1.metrics["n_switches"] == 0
     assert not r1.metrics["chattering"]
+
+
+def test_chattering_is_capped_and_flagged_never_a_loop(model):
+    capped = dataclasses.replace(model, numerics=Numerics(h=model.numerics.h, max_switches_per_step=1))
+    # a play of 1e-6 degree: the gear crosses it twice within single steps
+    r = study.simulate(capped, "pi", PAPER_GAINS, "physical", backlash_deg=1e-6)
+    assert r.metrics["chattering"] and np.isfinite(r.metrics["itae"])
+    free = study.simulate(model, "pi", PAPER_GAINS, "physical", backlash_deg=1e-6)
+    assert not free.metrics["chattering"]
+    # the switch the cap held back is taken at the next step: the response barely moves
+    assert r.metrics["itae"] == pytest.approx(free.metrics["itae"], rel=1e-3)
+    # the cap is only flagged when a step really needs more switches than it allows
+    assert not study.simulate(capped, "pi", PAPER_GAINS, "physical").metrics["chattering"]
