@@ -23,11 +23,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
@@ -37,6 +35,7 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
+from .atomic import atomic_write, atomic_write_text
 from .errors import StudyError
 from .ga import READINGS, GASettings
 from .model_spec import load_model
@@ -132,32 +131,11 @@ def run_hash(spec: RunSpec, model_sha: str, settings: GASettings, code: str) -> 
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def _atomic_frame(df: pd.DataFrame, path: Path, kind: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        if kind == "parquet":
-            df.to_parquet(tmp, index=False)
-        else:
-            df.to_csv(tmp, index=False)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    if kind == "parquet":
+        atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False), make_dirs=True)
+    else:
+        atomic_write(path, lambda tmp: df.to_csv(tmp, index=False), make_dirs=True)
 
 
 def execute_run(spec: RunSpec, settings: GASettings) -> dict:
@@ -184,9 +162,7 @@ def execute_run(spec: RunSpec, settings: GASettings) -> dict:
 def _store(out: Path, spec: RunSpec, h: str, result: dict) -> dict:
     hist = pd.DataFrame(result["history"])
     hist.insert(0, "key", spec.key)
-    hpath = out / "histories" / f"{spec.key}.csv"
-    hpath.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_frame(hist, hpath, "csv")
+    _atomic_frame(hist, out / "histories" / f"{spec.key}.csv", "csv")
     rec = {"hash": h, "row": result["row"]}
     atomic_write_text(out / "runs" / f"{spec.key}.json", json.dumps(rec, allow_nan=False, indent=1))
     return result["row"]

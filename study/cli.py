@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
+from .atomic import atomic_write
 from .errors import StudyError
 from .model_spec import BACKLASH_MODELS
 from .plant import VARIANTS
@@ -33,23 +32,6 @@ def _gains(text: str):
         return tuple(float(p) for p in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--gains must be numbers kp,ki,kp1,kd1; got {text!r}") from None
-
-
-def _atomic_write(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename: never half a file."""
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        raise StudyError(f"cannot write {path}: folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise StudyError(f"cannot write {path}: {exc.strerror}") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _add_scenario(p: argparse.ArgumentParser) -> None:
@@ -117,7 +99,7 @@ def cmd_tune(args) -> int:
     from .model_spec import load_model
     from .objective import CachedObjective, Problem
     from .optimizers import run_optimizer
-    from .simulation import _check_number, alpha_rad
+    from .simulation import _check_number
 
     model = load_model(args.model)
     settings = GASettings.from_model(model, reading=args.ga, population=args.population,
@@ -125,7 +107,6 @@ def cmd_tune(args) -> int:
     for name in ("horizon", "backlash_deg"):
         if getattr(args, name) is not None:
             _check_number(name, getattr(args, name), positive=(name == "horizon"))
-    alpha_rad(1.0, args.play)
     problem = Problem.from_model(model, variant=args.variant, backlash_model=args.backlash_model,
                                  backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0)
     from .plant import check_backlash_model, check_variant
@@ -144,7 +125,7 @@ def cmd_tune(args) -> int:
         "objective": res.objective, "seed": res.seed, "n_simulations": res.n_simulations, "wall_s": res.wall_s,
     }
     if args.history:
-        _atomic_write(Path(args.history), lambda tmp: res.history.to_csv(tmp, index=False))
+        atomic_write(Path(args.history), lambda tmp: res.history.to_csv(tmp, index=False))
     if args.json:
         print(json.dumps(d, allow_nan=False))
     else:
@@ -209,9 +190,9 @@ def cmd_simulate(args) -> int:
         resp = simulate(model, **kw)
     d = resp.to_json_dict()
     if args.csv:
-        _atomic_write(Path(args.csv), lambda tmp: resp.to_pandas().to_csv(tmp, index=False))
+        atomic_write(Path(args.csv), lambda tmp: resp.to_pandas().to_csv(tmp, index=False))
     if args.plot:
-        _atomic_write(Path(args.plot), lambda tmp: plotting.plot_response(resp, tmp))
+        atomic_write(Path(args.plot), lambda tmp: plotting.plot_response(resp, tmp))
     if args.json:
         print(json.dumps(d, allow_nan=False))
     else:

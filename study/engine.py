@@ -462,6 +462,30 @@ def _store_kink(kinks, q, tsw, z, A, B, c, s_old, s_new, Ca, Cb, Dar, Dbr, h, xd
 
 
 @_jit
+def _hermite_data(reg, j, data, o):
+    """Hermite data of the delayed interval [t_j, t_j+1] from a register: right at its start, left at its end."""
+    data[o] = reg[j, RV]
+    data[o + 1] = reg[j, RFR]
+    data[o + 2] = reg[j, RSR]
+    data[o + 3] = reg[j + 1, RV]
+    data[o + 4] = reg[j + 1, RFL]
+    data[o + 5] = reg[j + 1, RSL]
+
+
+@_jit
+def _row_times(row, M):
+    """``row @ M[s]`` for every mode slot s: (3, M.shape[2])."""
+    out = np.zeros((M.shape[0], M.shape[2]))
+    for sl in range(M.shape[0]):
+        for jj in range(M.shape[2]):
+            v = 0.0
+            for i in range(6):
+                v += row[i] * M[sl, i, jj]
+            out[sl, jj] = v
+    return out
+
+
+@_jit
 def run_lane(
     Phi, GamH, aff, A, B, c, PX, K, ng, G, g0, target, reset, GT, Ts_row, Ts0, H5,
     h, m, r0, n_steps, t_end, slot0, bound, cap,
@@ -508,27 +532,10 @@ def run_lane(
     Dar = Da * r0
     Dbr = Db * r0
     # the lane's rows for the signals' curvatures: a'' = Ca (A x' + B u') in each mode
-    CaA = np.zeros((3, 6))
-    CbA = np.zeros((3, 6))
-    CaB = np.zeros((3, 2))
-    CbB = np.zeros((3, 2))
-    for sl in range(3):
-        for jj in range(6):
-            va = 0.0
-            vb = 0.0
-            for i in range(6):
-                va += Ca[i] * A[sl, i, jj]
-                vb += Cb[i] * A[sl, i, jj]
-            CaA[sl, jj] = va
-            CbA[sl, jj] = vb
-        for u in range(2):
-            va = 0.0
-            vb = 0.0
-            for i in range(6):
-                va += Ca[i] * B[sl, i, u]
-                vb += Cb[i] * B[sl, i, u]
-            CaB[sl, u] = va
-            CbB[sl, u] = vb
+    CaA = _row_times(Ca, A)
+    CbA = _row_times(Cb, A)
+    CaB = _row_times(Ca, B)
+    CbB = _row_times(Cb, B)
     # variants without a derivative path (pi) have b = 0: skip its half of the work
     has_b = Dbr != 0.0
     for i in range(6):
@@ -560,19 +567,9 @@ def run_lane(
         if k == n_steps - 1:
             dmax = (t_end - tk) / h
         j = k - m
-        if j >= 0:  # the delayed interval [t_j, t_j+1]: right data at its start, left at its end
-            data[0] = ra[j, RV]
-            data[1] = ra[j, RFR]
-            data[2] = ra[j, RSR]
-            data[3] = ra[j + 1, RV]
-            data[4] = ra[j + 1, RFL]
-            data[5] = ra[j + 1, RSL]
-            data[6] = rb[j, RV]
-            data[7] = rb[j, RFR]
-            data[8] = rb[j, RSR]
-            data[9] = rb[j + 1, RV]
-            data[10] = rb[j + 1, RFL]
-            data[11] = rb[j + 1, RSL]
+        if j >= 0:
+            _hermite_data(ra, j, data, 0)
+            _hermite_data(rb, j, data, NC)
         else:
             for i in range(2 * NC):
                 data[i] = 0.0

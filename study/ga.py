@@ -123,14 +123,19 @@ class GAResult:
     seed: int
 
 
+def history_row(gen, cost, best_g, best_J, f) -> dict:
+    """One row of a run's history (the columns of :class:`GAResult`)."""
+    m = f.metrics(best_g)
+    return {
+        "generation": gen, "best_objective": float(best_J), "median_objective": float(np.median(cost)),
+        "worst_objective": float(np.max(cost)), **dict(zip(GENES, map(float, best_g))),
+        "itae": m["itae"], "overshoot_pct": m["overshoot_pct"], "n_simulations": f.n_simulations,
+    }
+
+
 def _record(gen, pop, cost, f: CachedObjective, rows):
     i = int(np.argmin(cost))
-    m = f.metrics(pop[i])
-    rows.append({
-        "generation": gen, "best_objective": float(cost[i]), "median_objective": float(np.median(cost)),
-        "worst_objective": float(np.max(cost)), **dict(zip(GENES, map(float, pop[i]))),
-        "itae": m["itae"], "overshoot_pct": m["overshoot_pct"], "n_simulations": f.n_simulations,
-    })
+    rows.append(history_row(gen, cost, pop[i], cost[i], f))
 
 
 def _haupt_generation(rng, pop, cost, lo, hi, s: GASettings):

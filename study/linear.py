@@ -62,32 +62,11 @@ def loop_statespace(plant, variant: str, gains, pade_order: int = PADE_ORDER) ->
     return ct.interconnect([plant_sys, da, db], inputs="r", outputs=["wl", "wm", "Tm"])
 
 
-def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
-    """The closed-loop state matrix of :func:`loop_statespace`, assembled directly.
+def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
+    """Closed-loop state matrices of :func:`loop_statespace` for gain sets ``gains`` (n, 4), stacked.
 
-    The fast path for a population's stability flag; a test checks that its
-    eigenvalues are python-control's poles.
-    """
-    A, B, _e, Ca, Da, Cb, Db, _ = _contact(plant, variant, gains)
-    Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)
-    n, npd = A.shape[0], Ap.shape[0]
-    Acl = np.zeros((n + 2 * npd, n + 2 * npd))
-    b0, b1 = B[:, :1], B[:, 1:]
-    Acl[:n, :n] = A + b0 @ (Dp @ Ca[None, :]) + b1 @ (Dp @ Cb[None, :])
-    Acl[:n, n:n + npd] = b0 @ Cp
-    Acl[:n, n + npd:] = b1 @ Cp
-    Acl[n:n + npd, :n] = Bp @ Ca[None, :]
-    Acl[n:n + npd, n:n + npd] = Ap
-    Acl[n + npd:, :n] = Bp @ Cb[None, :]
-    Acl[n + npd:, n + npd:] = Ap
-    return Acl
-
-
-def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
-    """Largest real part of the contact-loop poles of many gain sets (shape (n, 4)) at once.
-
-    The same matrix as :func:`loop_matrix`, stacked over the gain sets so that
-    one batched ``eigvals`` call serves a GA population.
+    Assembled directly, so that one batched ``eigvals`` call serves a GA
+    population; a test checks their eigenvalues against python-control's poles.
     """
     G = np.atleast_2d(np.asarray(gains, dtype=float))
     p = param_vector(plant, 0.0)
@@ -106,7 +85,17 @@ def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> 
     Acl[:, n:n + npd, n:n + npd] = Ap
     Acl[:, n + npd:, :n] = Bp[None, :, :1] * Cb[:, None, :]
     Acl[:, n + npd:, n + npd:] = Ap
-    return np.linalg.eigvals(Acl).real.max(axis=1)
+    return Acl
+
+
+def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
+    """The closed-loop state matrix of one gain set (see :func:`loop_matrices`)."""
+    return loop_matrices(plant, variant, gains, pade_order)[0]
+
+
+def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
+    """Largest real part of the contact-loop poles of many gain sets (shape (n, 4)) at once."""
+    return np.linalg.eigvals(loop_matrices(plant, variant, gains, pade_order)).real.max(axis=1)
 
 
 def poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:

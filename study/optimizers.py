@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import StudyError
-from .ga import GAResult, GASettings, run_ga
+from .ga import GAResult, GASettings, history_row, run_ga
 from .objective import GENES, CachedObjective
 
 OPTIMIZERS = ("ga", "de", "nelder-mead", "cma", "pymoo-ga")
@@ -47,12 +47,7 @@ class _Tracker:
         i = int(np.argmin(J))
         if J[i] < self.best_J:
             self.best_J, self.best_g = float(J[i]), G[i].copy()
-        m = self.f.metrics(self.best_g)
-        self.rows.append({
-            "generation": len(self.rows), "best_objective": self.best_J, "median_objective": float(np.median(J)),
-            "worst_objective": float(np.max(J)), **dict(zip(GENES, map(float, self.best_g))),
-            "itae": m["itae"], "overshoot_pct": m["overshoot_pct"], "n_simulations": self.f.n_simulations,
-        })
+        self.rows.append(history_row(len(self.rows), J, self.best_g, self.best_J, self.f))
         return J
 
 
