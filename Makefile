@@ -8,7 +8,7 @@ export NUMBA_CACHE_DIR := $(CURDIR)/.cache/numba
 export MPLBACKEND := Agg
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test test-fast lint bench lock clean
+.PHONY: help setup test test-fast lint bench lock clean report clean-report
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_.-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/^([^:]+):.*## (.*)/  \1\t\2/' | expand -t 18
@@ -33,6 +33,75 @@ lint: $(STAMP) ## ruff on the code and tests
 bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one run
 	$(PY) bench/bench_simulate.py
 	$(PY) bench/bench_ga.py
+
+# ---------------------------------------------------------------------------------------------------------------
+# The report: model file and code -> campaigns -> tables -> figures -> report.md / report.html.
+# Every target below is a real file with its true prerequisites: a second `make report` does nothing, touching
+# models/paper.toml reruns the stages that read it (the campaigns then reuse every stored run whose hash, which
+# covers the simulated model and the engine's source but not [targets] or [published], is unchanged).
+WORKERS ?= $(shell nproc)
+SEEDS ?= 0-49
+SENSITIVITY_SEEDS ?= 0-9
+RESULTS := results/report
+OUT := report
+MODEL := models/paper.toml
+ENGINE := $(wildcard study/*.py)
+TIMES := $(RESULTS)/timings.tsv
+export REPORT_RUN_ID := $(shell date +%s%N)
+TIMED = $(PY) -m study.report.timing $(TIMES)
+CAMPAIGN = $(PY) -m study campaign --model $(MODEL) --workers $(WORKERS)
+ALL_VARIANTS := series,parallel,feedback,pi
+# bounds sensitivity: Table 3 +-50 % (does a GA held near the paper's gains find the paper's ITAE?) and 5x wider
+TIGHT_LOWER := 24.09,48.36,2.980,0.2530
+TIGHT_UPPER := 72.28,145.07,8.939,0.7590
+WIDE_LOWER := 0.01,0.01,0.01,0.001
+WIDE_UPPER := 500,1000,100,10
+
+CAMPAIGNS := $(addsuffix /results.parquet,$(addprefix $(RESULTS)/,ga-haupt ga-matlab bounds-tight bounds-wide baselines))
+TABLE_NAMES := ledger closest_reading ga_distribution ga_runs convergence gain_distance bounds baselines best_known margins
+PAPER_TABLES := $(patsubst %,$(OUT)/tables/%.csv,paper_gains consistency engine_check)
+TABLES := $(PAPER_TABLES) $(patsubst %,$(OUT)/tables/%.csv,$(TABLE_NAMES))
+FIGURE_NAMES := fig4_pi fig4_parallel fig4_feedback fig4_series convergence itae_distribution gains_pairs bode nyquist consistency
+FIGURES := $(foreach f,$(FIGURE_NAMES),$(OUT)/figures/$(f).png $(OUT)/figures/$(f).svg)
+.PRECIOUS: $(CAMPAIGNS)
+
+report: $(OUT)/report.html $(OUT)/report.md ## the whole study: campaigns, tables, figures, report/report.{md,html}
+	@$(PY) -m study.report.timing $(TIMES) --summary
+
+$(RESULTS)/ga-haupt/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
+	$(TIMED) campaign:ga-haupt -- $(CAMPAIGN) --variants $(ALL_VARIANTS) --ga haupt --seeds $(SEEDS) --out $(@D)
+
+$(RESULTS)/ga-matlab/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
+	$(TIMED) campaign:ga-matlab -- $(CAMPAIGN) --variants $(ALL_VARIANTS) --ga matlab --seeds $(SEEDS) --out $(@D)
+
+$(RESULTS)/bounds-tight/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
+	$(TIMED) campaign:bounds-tight -- $(CAMPAIGN) --variants pi,parallel --ga haupt --seeds $(SENSITIVITY_SEEDS) \
+		--lower $(TIGHT_LOWER) --upper $(TIGHT_UPPER) --out $(@D)
+
+$(RESULTS)/bounds-wide/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
+	$(TIMED) campaign:bounds-wide -- $(CAMPAIGN) --variants pi,parallel --ga haupt --seeds $(SENSITIVITY_SEEDS) \
+		--lower $(WIDE_LOWER) --upper $(WIDE_UPPER) --out $(@D)
+
+$(RESULTS)/baselines/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
+	$(TIMED) campaign:baselines -- $(CAMPAIGN) --variants $(ALL_VARIANTS) --optimizer de,nelder-mead,cma,pymoo-ga \
+		--seeds 0 --out $(@D)
+
+$(PAPER_TABLES) &: $(MODEL) $(ENGINE) study/report/paper_gains.py | $(STAMP)
+	$(TIMED) paper-gains -- $(PY) -m study.report paper-gains --model $(MODEL) --out $(OUT)/tables
+
+$(filter-out $(PAPER_TABLES),$(TABLES)) &: $(CAMPAIGNS) $(PAPER_TABLES) study/report/tables.py | $(STAMP)
+	$(TIMED) tables -- $(PY) -m study.report tables --model $(MODEL) --results $(RESULTS) --out $(OUT)/tables
+
+$(FIGURES) &: $(TABLES) study/report/figures.py | $(STAMP)
+	$(TIMED) figures -- $(PY) -m study.report figures --model $(MODEL) --results $(RESULTS) --tables $(OUT)/tables \
+		--out $(OUT)/figures
+
+$(OUT)/report.md $(OUT)/report.html &: $(TABLES) $(FIGURES) study/report/document.py | $(STAMP)
+	$(TIMED) document -- $(PY) -m study.report document --model $(MODEL) --results $(RESULTS) --tables $(OUT)/tables \
+		--figures $(OUT)/figures --out $(OUT)
+
+clean-report: ## remove report/ and the tables and figures (keeps the expensive campaign results)
+	rm -rf $(OUT)
 
 lock: ## re-pin requirements.lock from pyproject.toml (needs the network)
 	rm -rf /tmp/backlash-lock && $(PYTHON) -m venv /tmp/backlash-lock

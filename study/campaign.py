@@ -125,8 +125,8 @@ def _code_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def run_hash(spec: RunSpec, model_sha: str, settings: GASettings, code: str) -> str:
-    blob = json.dumps({"spec": asdict(spec) | {"model_path": None}, "model": model_sha, "ga": asdict(settings),
+def run_hash(spec: RunSpec, model_fingerprint: str, settings: GASettings, code: str) -> str:
+    blob = json.dumps({"spec": asdict(spec) | {"model_path": None}, "model": model_fingerprint, "ga": asdict(settings),
                        "code": code}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
@@ -233,7 +233,7 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     code = _code_hash()
-    hashes = {s.key: run_hash(s, model.sha256, settings, code) for s in specs}
+    hashes = {s.key: run_hash(s, model.fingerprint, settings, code) for s in specs}
     rows: dict[str, dict] = {}
     todo = []
     for s in specs:
@@ -288,7 +288,8 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
     _atomic_frame(df, out / "results.parquet", "parquet")
     _atomic_frame(df, out / "results.csv", "csv")
     manifest = {
-        "model_path": model.path, "model_sha256": model.sha256, "code_version": code_version(), "code_hash": code,
+        "model_path": model.path, "model_sha256": model.sha256, "model_fingerprint": model.fingerprint,
+        "code_version": code_version(), "code_hash": code,
         "packages": package_versions(), "python": sys.version.split()[0], "machine": platform.platform(),
         "settings": asdict(settings), "horizon_s": horizon, "budget": budget,
         "grid": {"variants": list(variants), "backlash_models": list(backlash_models),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -81,8 +82,27 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--budget", type=int, default=None, help="simulations per baseline run (default 4000)")
     camp.add_argument("--population", type=int, default=None, help="override the GA population")
     camp.add_argument("--generations", type=int, default=None, help="override the GA generations")
+    _add_bounds(camp)
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def _bounds(text: str):
+    """``kp,ki,kp1,kd1`` bounds: four finite numbers."""
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bounds must be 4 numbers kp,ki,kp1,kd1, got {text!r}") from None
+    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"bounds must be 4 finite numbers kp,ki,kp1,kd1, got {text!r}")
+    return vals
+
+
+def _add_bounds(p) -> None:
+    p.add_argument("--lower", type=_bounds, default=None, metavar="KP,KI,KP1,KD1",
+                   help="lower search bounds (default: the model file's [ga] lower)")
+    p.add_argument("--upper", type=_bounds, default=None, metavar="KP,KI,KP1,KD1",
+                   help="upper search bounds (default: the model file's [ga] upper)")
 
 
 def _add_optimiser(p) -> None:
@@ -92,6 +112,7 @@ def _add_optimiser(p) -> None:
     p.add_argument("--population", type=int, default=None, help="override the GA population (Table 2: 40)")
     p.add_argument("--generations", type=int, default=None, help="override the GA generations (Table 2: 100)")
     p.add_argument("--mutation-rate", type=float, default=None, help="override the mutation rate (Table 2: 0.2)")
+    _add_bounds(p)
 
 
 def cmd_tune(args) -> int:
@@ -103,7 +124,8 @@ def cmd_tune(args) -> int:
 
     model = load_model(args.model)
     settings = GASettings.from_model(model, reading=args.ga, population=args.population,
-                                     generations=args.generations, mutation_rate=args.mutation_rate)
+                                     generations=args.generations, mutation_rate=args.mutation_rate,
+                                     lower=args.lower, upper=args.upper)
     for name in ("horizon", "backlash_deg"):
         if getattr(args, name) is not None:
             _check_number(name, getattr(args, name), positive=(name == "horizon"))
@@ -155,7 +177,8 @@ def cmd_campaign(args) -> int:
         optimizers=parse_list(args.optimizer, name="optimizer"), seeds=parse_seeds(args.seeds),
         horizon=args.horizon, budget=args.budget, workers=args.workers, scheduler=args.scheduler,
         progress=not args.no_progress,
-        ga_overrides={"population": args.population, "generations": args.generations},
+        ga_overrides={"population": args.population, "generations": args.generations,
+                      "lower": args.lower, "upper": args.upper},
     )
     summary = summarise(df)
     with __import__("pandas").option_context("display.width", 200, "display.max_columns", 30):

@@ -100,7 +100,7 @@ class GASettings:
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo >= 0)):
             raise StudyError("GA bounds must be finite and >= 0 (gains are positive)")
         if np.any(lo >= hi):
-            raise StudyError(f"GA bounds reversed or empty: lower {list(lo)} must be below upper {list(hi)}")
+            raise StudyError(f"GA bounds reversed or empty: lower {lo.tolist()} must be below upper {hi.tolist()}")
         if self.reading == "haupt" and round(self.selection_rate * self.population) < 2:
             raise StudyError("GA selection keeps fewer than 2 individuals; raise population or selection rate")
 

@@ -18,9 +18,10 @@ Example
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -69,8 +70,15 @@ GA_KEYS = {
 }
 TARGET_KEYS = {
     "ci_population": ("-", True), "ci_generations": ("-", True), "ci_seed": ("-", False),
-    "ci_itae_max": ("rad*s/s", True),
+    "ci_itae_max": ("rad*s/s", True), "reproduced_rel_tol": ("-", True),
 }
+# the reproduced metrics of Table 3's gains, per reading: paper_<metric>_<variant>_<backlash model>_<play>
+TARGET_METRIC_UNITS = {"itae": "rad*s/s", "overshoot_pct": "%", "rise_time_s": "s"}
+TARGET_READINGS = ("none_rigid", "deadzone_total", "deadzone_half", "physical_total", "physical_half")
+for _metric, _unit in TARGET_METRIC_UNITS.items():
+    for _variant in ("parallel", "feedback", "pi"):
+        for _reading in TARGET_READINGS:
+            TARGET_KEYS[f"paper_{_metric}_{_variant}_{_reading}"] = (_unit, True)
 SECTIONS = ("meta", "plant", "backlash", "scenario", "numerics", "published", "ga", "targets")
 
 
@@ -135,6 +143,19 @@ class Model:
     ga: dict[str, Any] = field(default_factory=dict)
     targets: dict[str, Any] = field(default_factory=dict)
     sources: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def fingerprint(self) -> str:
+        """Hash of everything that determines a simulation or a GA run.
+
+        The plant, backlash, scenario, numerics and ``[ga]``; not ``[published]``,
+        ``[targets]``, ``[meta]`` or the sources, so that editing a CI target or a
+        comment does not invalidate campaign results.
+        """
+        blob = json.dumps({"plant": self.plant.as_dict(), "backlash": [self.backlash_model, self.backlash_deg],
+                           "scenario": [self.r0, self.horizon], "numerics": asdict(self.numerics), "ga": self.ga},
+                          sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()
 
     @property
     def published_gains(self) -> tuple[float, float, float, float]:

@@ -7,7 +7,11 @@ ones less overshoot is better); ``J = penalty_unstable`` for a linearly
 unstable or diverging candidate. Never NaN, never an exception.
 
 A :class:`CachedObjective` evaluates a whole population in one batched call to
-:func:`study.evaluate` and never simulates a genome twice.
+:func:`study.evaluate` and never simulates a genome twice. A genome whose
+linearised loop is unstable gets ``penalty_unstable`` from the pole check
+alone, without a simulation: its J would be the same (``stable`` is false
+either way), and such runs are a quarter to two fifths of a GA's simulation
+time. Its recorded metrics are then NaN.
 """
 
 from __future__ import annotations
@@ -17,12 +21,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from .linear import max_real_poles
 from .model_spec import Model
 from .simulation import evaluate
 
 GENES = ("kp", "ki", "kp1", "kd1")
 RECORD = ("itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
           "steady_state_error", "peak_time_s", "stable", "settled", "n_switches")
+# what is recorded for a genome that the pole check rejects (not simulated)
+UNSTABLE_RECORD = {**{k: float("nan") for k in RECORD}, "stable": False, "settled": False, "n_switches": 0}
 
 
 @dataclass(frozen=True)
@@ -66,12 +73,17 @@ class Problem:
 
 @dataclass
 class CachedObjective:
-    """Batched, memoised evaluation of gain sets; counts the simulations run."""
+    """Batched, memoised evaluation of gain sets.
+
+    ``n_simulations`` counts the distinct gain sets evaluated (the budget's
+    unit), ``n_rejected_unstable`` those of them settled by the pole check.
+    """
 
     problem: Problem
     cache: dict = field(default_factory=dict)
     n_simulations: int = 0
     n_chattering: int = 0
+    n_rejected_unstable: int = 0
 
     def __call__(self, G: np.ndarray) -> np.ndarray:
         G = np.atleast_2d(np.asarray(G, dtype=float))
@@ -83,13 +95,20 @@ class CachedObjective:
                 seen.add(k)
         if todo:
             P = self.problem
-            df = evaluate(P.model, P.variant, G[todo], P.backlash_model, P.backlash_deg, P.horizon, P.r0, P.play)
-            J = P.objective(df)
-            recs = df[list(RECORD)].to_dict("records")
-            for i, j, rec in zip(todo, J, recs):
-                self.cache[keys[i]] = (float(j), rec)
+            idx = np.array(todo)
+            lin_ok = max_real_poles(P.model.plant, P.variant, G[idx]) < 0.0
+            for i in idx[~lin_ok]:
+                self.cache[keys[i]] = (float(P.penalty_unstable), dict(UNSTABLE_RECORD))
+            sim = idx[lin_ok]
+            if sim.size:
+                df = evaluate(P.model, P.variant, G[sim], P.backlash_model, P.backlash_deg, P.horizon, P.r0, P.play)
+                J = P.objective(df)
+                recs = df[list(RECORD)].to_dict("records")
+                for i, j, rec in zip(sim, J, recs):
+                    self.cache[keys[i]] = (float(j), rec)
+                self.n_chattering += int(df["chattering"].sum())
             self.n_simulations += len(todo)
-            self.n_chattering += int(df["chattering"].sum())
+            self.n_rejected_unstable += int((~lin_ok).sum())
         return np.array([self.cache[k][0] for k in keys])
 
     def metrics(self, g: np.ndarray) -> dict:

@@ -285,12 +285,10 @@ def evaluate(model: Model | str | None = None, variant: str = "pi", gains=None, 
     nsw = np.zeros(n, np.int64)
     engine.run_population(*args, Ca, Da, Cb, Db, model.plant.Tc, acc, flags, nsw)
     stable_lin = max_real_poles(model.plant, variant, G) < 0.0
-    rows = []
-    for i in range(n):
-        m = _finalise(acc[i], flags[i], nsw[i], sc, bool(stable_lin[i]))
-        rows.append({**dict(zip(GAIN_NAMES, G[i])), **m})
-    df = pd.DataFrame(rows)
-    for k in METRIC_KEYS:
-        if k not in ("stable", "settled"):
-            df[k] = df[k].astype(float)
-    return df
+    rows = [_finalise(acc[i], flags[i], nsw[i], sc, bool(stable_lin[i])) for i in range(n)]
+    # one column at a time: a DataFrame of row dicts plus casts costs more than the kernel for small batches
+    cols = {g: G[:, j].copy() for j, g in enumerate(GAIN_NAMES)}
+    for k in rows[0]:
+        vals = [r[k] for r in rows]
+        cols[k] = np.array(vals, dtype=float) if k in METRIC_KEYS and k not in ("stable", "settled") else vals
+    return pd.DataFrame(cols)

@@ -1,0 +1,404 @@
+"""Campaign results -> the report's tables (tidy DataFrames, written as CSV).
+
+Every number of the report comes from one of these tables. Inputs are the
+campaign folders under ``results/report/`` (see :data:`CAMPAIGNS`) and the
+paper-gains tables of :mod:`study.report.paper_gains`.
+
+Tables (columns documented in each builder):
+
+=================  ==================================================================
+ledger             the claim ledger: each claim of SPEC section 1, the reproduced value,
+                   the reading, the verdict and the evidence
+closest_reading    per variant, the reading of Table 3's gains closest to the paper
+ga_distribution    per variant and GA reading: the best-ITAE distribution of the seeds
+ga_runs            every GA run, with its gains' distance to Table 3's
+convergence        per variant, GA reading and generation: median and IQR of the best J
+gain_distance      per variant and GA reading: how far the GA's gains are from Table 3's
+bounds             the GA's result under other search bounds
+baselines          other optimisers at the same budget
+best_known         per variant: the lowest ITAE found by any run of any campaign
+margins            the contact loop's gain, phase and delay margins, Table 3 and best-known
+=================  ==================================================================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from .. import linear
+from ..model_spec import Model
+from ..plant import VARIANTS
+from .paper_gains import published
+
+CAMPAIGNS = {
+    "ga-haupt": "GA, Haupt & Haupt reading (Table 2), 50 seeds",
+    "ga-matlab": "GA, MATLAB ga defaults reading, 50 seeds",
+    "bounds-tight": "GA (Haupt), bounds Table 3 +-50 %",
+    "bounds-wide": "GA (Haupt), bounds 5x wider",
+    "baselines": "DE, Nelder-Mead, CMA-ES, pymoo GA at the GA's budget",
+}
+GENES = ("kp", "ki", "kp1", "kd1")
+# which gains act in each variant: pi ignores the compensator's
+ACTIVE_GENES = {"pi": ("kp", "ki"), "parallel": GENES, "feedback": GENES, "series": GENES}
+BOOTSTRAP_RESAMPLES = 10_000
+BOOTSTRAP_SEED = 20261214
+
+# verdict tolerances against the paper's printed numbers (documented in the report)
+TOL_ITAE_REL = 0.01  # ITAE printed to 3 digits; 1 % leaves room for the paper's solver
+TOL_OVERSHOOT_PP = 0.5  # 8.5 % read off a figure
+TOL_RISE_S = 0.05  # "approximately 0.72 seconds"
+NEGLIGIBLE_PM_DEG = 30.0  # a contact loop with less phase margin than this rings
+
+
+def load_campaign(results: Path, name: str) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """One campaign folder: (results table, concatenated histories, manifest)."""
+    folder = Path(results) / name
+    df = pd.read_parquet(folder / "results.parquet")
+    df.insert(0, "campaign", name)
+    hists = sorted((folder / "histories").glob("*.csv"))
+    keys = set(df["key"])
+    h = pd.concat([pd.read_csv(p) for p in hists if p.stem in keys], ignore_index=True) if hists else pd.DataFrame()
+    manifest = json.loads((folder / "manifest.json").read_text())
+    return df, h, manifest
+
+
+def bootstrap_median_ci(x, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap CI of the median (seeded: the same data give the same interval)."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size < 2 or np.all(x == x[0]):
+        v = float(x[0]) if x.size else math.nan
+        return v, v
+    res = stats.bootstrap((x,), np.median, n_resamples=BOOTSTRAP_RESAMPLES, confidence_level=level,
+                          method="percentile", random_state=np.random.default_rng(BOOTSTRAP_SEED))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def gain_log_distance(df: pd.DataFrame, paper_gains) -> pd.DataFrame:
+    """Per run: ``log10(g / g_paper)`` of each gain and the RMS over the variant's active gains."""
+    out = pd.DataFrame(index=df.index)
+    for g, gp in zip(GENES, paper_gains):
+        out[f"log10_{g}_ratio"] = np.log10(df[g] / gp)
+    rms = []
+    for i, v in zip(df.index, df["variant"]):
+        cols = [f"log10_{g}_ratio" for g in ACTIVE_GENES[v]]
+        rms.append(float(np.sqrt(np.mean(out.loc[i, cols].to_numpy(float) ** 2))))
+    out["gain_distance_log10"] = rms
+    return out
+
+
+def ga_runs_table(runs: pd.DataFrame, model: Model) -> pd.DataFrame:
+    """Every GA run (campaigns ga-haupt, ga-matlab), with ``log10_<gain>_ratio`` and ``gain_distance_log10``."""
+    df = runs.reset_index(drop=True)
+    return pd.concat([df, gain_log_distance(df, model.published_gains)], axis=1)
+
+
+def ga_distribution_table(runs: pd.DataFrame, paper: pd.DataFrame, best: pd.DataFrame, model: Model) -> pd.DataFrame:
+    """Per campaign, variant and GA reading: the distribution of the seeds' best ITAE.
+
+    Columns: ``campaign, variant, ga, runs``; ``itae_median, itae_ci_low,
+    itae_ci_high`` (bootstrap 95 % CI of the median), ``itae_q25, itae_q75,
+    itae_min, itae_max``; ``overshoot_median, overshoot_q25, overshoot_q75``
+    (%); ``feasible_share`` (stable and overshoot < 20 %); ``kp, ki, kp1, kd1``
+    (medians); ``share_below_paper_itae`` (runs with ITAE < 0.0897);
+    ``paper_gains_itae`` (Table 3's gains, physical, 1 deg total, 5 s);
+    ``share_below_paper_gains`` (runs better than that);
+    ``best_known_itae`` and ``median_gap_pct`` (median above best-known, %);
+    ``median_gain_distance_log10``.
+    """
+    pub = published(model)
+    ref = paper[(paper.backlash_model == "physical") & (paper.play == "total") & (paper.horizon_s == model.horizon)]
+    ref = ref.set_index("variant")
+    dist = gain_log_distance(runs, model.published_gains)["gain_distance_log10"]
+    rows = []
+    for (camp, v, ga), g in runs.groupby(["campaign", "variant", "ga"], sort=False):
+        itae = g["itae"].to_numpy(float)
+        lo, hi = bootstrap_median_ci(itae)
+        pg = float(ref.loc[v, "itae"]) if v in ref.index else math.nan
+        bk = float(best.set_index("variant").loc[v, "itae"]) if v in set(best["variant"]) else math.nan
+        med = float(np.nanmedian(itae))
+        rows.append({
+            "campaign": camp, "variant": v, "ga": ga, "runs": len(g),
+            "itae_median": med, "itae_ci_low": lo, "itae_ci_high": hi,
+            "itae_q25": float(np.nanquantile(itae, 0.25)), "itae_q75": float(np.nanquantile(itae, 0.75)),
+            "itae_min": float(np.nanmin(itae)), "itae_max": float(np.nanmax(itae)),
+            "overshoot_median": float(g["overshoot_pct"].median()),
+            "overshoot_q25": float(g["overshoot_pct"].quantile(0.25)),
+            "overshoot_q75": float(g["overshoot_pct"].quantile(0.75)),
+            "feasible_share": float(g["feasible"].mean()),
+            **{k: float(g[k].median()) for k in GENES},
+            "share_below_paper_itae": float(np.mean(itae < pub["itae"])),
+            "paper_gains_itae": pg,
+            "share_below_paper_gains": float(np.mean(itae < pg)) if np.isfinite(pg) else math.nan,
+            "best_known_itae": bk, "median_gap_pct": 100 * (med / bk - 1),
+            "median_gain_distance_log10": float(dist.loc[g.index].median()),
+            "n_simulations_median": float(g["n_simulations"].median()),
+            "wall_s_median": float(g["wall_s"].median()),
+        })
+    return pd.DataFrame(rows)
+
+
+def convergence_table(hist: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
+    """Per variant, GA reading and generation: ``best_median, best_q25, best_q75`` of the best J so far,
+    ``feasible_share`` (runs whose best is feasible) and ``n_simulations_median``."""
+    meta = runs[["key", "variant", "ga"]]
+    h = hist.merge(meta, on="key", how="inner")
+    g = h.groupby(["variant", "ga", "generation"], sort=False)["best_objective"]
+    out = pd.DataFrame({
+        "best_median": g.median(), "best_q25": g.quantile(0.25), "best_q75": g.quantile(0.75),
+        "feasible_share": g.apply(lambda x: float(np.mean(x < 1e5))),
+    })
+    out["n_simulations_median"] = h.groupby(["variant", "ga", "generation"], sort=False)["n_simulations"].median()
+    return out.reset_index()
+
+
+def gain_distance_table(ga_runs: pd.DataFrame) -> pd.DataFrame:
+    """Per variant and GA reading: median ``log10(g/g_paper)`` of each active gain (NaN for inactive ones),
+    the median RMS distance, and the share of runs within a factor 1.5 of Table 3 in every active gain."""
+    rows = []
+    for (v, ga), g in ga_runs.groupby(["variant", "ga"], sort=False):
+        row = {"variant": v, "ga": ga, "runs": len(g)}
+        within = np.ones(len(g), bool)
+        for gene in GENES:
+            col = g[f"log10_{gene}_ratio"]
+            active = gene in ACTIVE_GENES[v]
+            row[f"median_log10_{gene}_ratio"] = float(col.median()) if active else math.nan
+            row[f"median_{gene}_ratio"] = float(10 ** col.median()) if active else math.nan
+            if active:
+                within &= np.abs(col.to_numpy()) <= math.log10(1.5)
+        row["median_gain_distance_log10"] = float(g["gain_distance_log10"].median())
+        row["share_within_1p5x"] = float(within.mean())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def bounds_table(default: pd.DataFrame, others: dict[str, tuple[pd.DataFrame, dict]], model: Model) -> pd.DataFrame:
+    """The GA (Haupt) under other bounds, beside the default bounds' runs of the same seeds.
+
+    Columns: ``bounds`` (default, tight, wide), ``variant``, ``lower``,
+    ``upper`` (as text), ``runs``, ``itae_median, itae_ci_low, itae_ci_high,
+    itae_min, itae_max``, ``feasible_share``, median gains, and
+    ``median_change_pct`` (against the default bounds on the same seeds).
+    """
+    rows = []
+    base = {}
+    for name, (df, manifest) in {"default": (default, None), **others}.items():
+        lower = manifest["settings"]["lower"] if manifest else list(model.ga["lower"])
+        upper = manifest["settings"]["upper"] if manifest else list(model.ga["upper"])
+        for v, g in df.groupby("variant", sort=False):
+            if name == "default":
+                seeds = set().union(*[set(o[0][o[0].variant == v]["seed"]) for o in others.values()]) if others else set()
+                g = g[g["seed"].isin(seeds)] if seeds else g
+                base[v] = float(g["itae"].median())
+            lo, hi = bootstrap_median_ci(g["itae"])
+            med = float(g["itae"].median())
+            rows.append({"bounds": name, "variant": v, "lower": ", ".join(f"{x:g}" for x in lower),
+                         "upper": ", ".join(f"{x:g}" for x in upper), "runs": len(g), "itae_median": med,
+                         "itae_ci_low": lo, "itae_ci_high": hi, "itae_min": float(g["itae"].min()),
+                         "itae_max": float(g["itae"].max()), "feasible_share": float(g["feasible"].mean()),
+                         **{k: float(g[k].median()) for k in GENES},
+                         "median_change_pct": 100 * (med / base[v] - 1) if v in base else math.nan})
+    return pd.DataFrame(rows)
+
+
+def baselines_table(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per baseline run: ``optimizer, variant, seed, itae, overshoot_pct, feasible``, gains,
+    ``n_simulations, wall_s``."""
+    cols = ["optimizer", "variant", "seed", "itae", "overshoot_pct", "rise_time_s", "feasible", *GENES,
+            "n_simulations", "wall_s"]
+    return df[cols].reset_index(drop=True)
+
+
+def best_known_table(all_runs: pd.DataFrame) -> pd.DataFrame:
+    """Per variant, the feasible run of lowest ITAE in any campaign: ``variant, itae, overshoot_pct,
+    rise_time_s, settling_time_s``, gains, and where it came from (``campaign, optimizer, ga, seed``)."""
+    f = all_runs[all_runs["feasible"] & np.isfinite(all_runs["itae"])]
+    idx = f.groupby("variant", sort=False)["itae"].idxmin()
+    cols = ["variant", "itae", "overshoot_pct", "rise_time_s", "settling_time_s", *GENES, "campaign", "optimizer",
+            "ga", "seed"]
+    out = f.loc[idx, cols].reset_index(drop=True)
+    order = {v: i for i, v in enumerate(VARIANTS)}
+    return out.sort_values("variant", key=lambda s: s.map(order)).reset_index(drop=True)
+
+
+def margins_table(model: Model, best: pd.DataFrame) -> pd.DataFrame:
+    """The contact loop (Pade(5) delay) for Table 3's and the best-known gains of each variant.
+
+    Columns: ``variant, gains_source`` (``table3`` or ``best_known``), gains,
+    ``stable_linear``, ``max_real_pole`` (1/s), ``gain_margin_db``,
+    ``phase_margin_deg``, ``gain_crossover_rad_s``, ``phase_crossover_rad_s``,
+    ``delay_margin_s``.
+    """
+    rows = []
+    bk = best.set_index("variant")
+    for v in VARIANTS:
+        sources = [("table3", tuple(model.published_gains))]
+        if v in bk.index:
+            sources.append(("best_known", tuple(float(bk.loc[v, g]) for g in GENES)))
+        for src, gains in sources:
+            pmax = float(linear.max_real_poles(model.plant, v, np.array([gains]))[0])
+            row = {"variant": v, "gains_source": src, **dict(zip(GENES, gains)), "stable_linear": pmax < 0,
+                   "max_real_pole": pmax}
+            m = linear.margins(model.plant, v, gains)
+            if pmax >= 0:  # margins of an unstable loop are not margins
+                m = {k: math.nan for k in m}
+            rows.append(row | m)
+    return pd.DataFrame(rows)
+
+
+def closest_reading_table(paper: pd.DataFrame) -> pd.DataFrame:
+    """Per variant (and ``all``), the stable reading of Table 3's gains with the smallest ``distance``."""
+    ok = paper[paper["stable"] & np.isfinite(paper["distance"])]
+    rows = [ok.loc[g["distance"].idxmin()] for _, g in ok.groupby("variant", sort=False)]
+    out = pd.DataFrame(rows).reset_index(drop=True)
+    if len(ok):
+        best = ok.loc[ok["distance"].idxmin()].copy()
+        best["variant"] = f"all (best: {best['variant']})"
+        out = pd.concat([out, best.to_frame().T], ignore_index=True)
+    return out
+
+
+# -- the claim ledger -------------------------------------------------------------------------------------------
+
+def _reading(r) -> str:
+    if r["backlash_model"] == "none":
+        return f"{r['variant']}, no backlash, {r['horizon_s']:g} s"
+    return f"{r['variant']}, {r['backlash_model']}, 1 deg {r['play']} play, {r['horizon_s']:g} s"
+
+
+def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, dist: pd.DataFrame,
+                 bounds: pd.DataFrame, best: pd.DataFrame, margins: pd.DataFrame) -> pd.DataFrame:
+    """The claim ledger: one row per claim of SPEC section 1.
+
+    Columns: ``claim``, ``paper_value``, ``reproduced`` (the value or range
+    found), ``reading`` (the reading it was found under), ``verdict``
+    (``reproduced``, ``not reproduced`` or ``underspecified``) and
+    ``evidence`` (the anchor of the report's section).
+    """
+    pub = published(model)
+    stable = paper[paper["stable"]]
+    at_T = stable[stable["horizon_s"] == model.horizon]
+    rows = []
+
+    def add(claim, paper_value, reproduced, reading, verdict, evidence):
+        rows.append({"claim": claim, "paper_value": paper_value, "reproduced": reproduced, "reading": reading,
+                     "verdict": verdict, "evidence": evidence})
+
+    P = model.plant
+    pi_T = paper[(paper.variant == "pi") & (paper.horizon_s == model.horizon)]
+    add("Table 1 plant", f"Jm {P.Jm:g}, Jl {P.Jl:g}, bm {P.bm:g}, bl {P.bl:g}, k {P.k:g}, b {P.b:g}, "
+        f"Td {P.Td * 1e3:g} ms, Tc {P.Tc * 1e3:g} ms",
+        f"used as given; Table 3 gains (pi, {model.horizon:g} s): ITAE {pi_T['itae'].min():.4f} to "
+        f"{pi_T['itae'].max():.4f} over the 5 backlash readings",
+        "SPEC sections 2-4", "underspecified", "#paper-gains")
+    phys = at_T[(at_T.backlash_model == "physical")].set_index(["variant", "play"])
+    pv = "pi" if ("pi", "total") in phys.index else at_T["variant"].iloc[0]
+    a, b = float(phys.loc[(pv, "total"), "itae"]), float(phys.loc[(pv, "half"), "itae"])
+    add("Backlash 1 degree", "1 deg, gear at the motor, ratio 1",
+        f"ITAE {a:.4f} (total play) vs {b:.4f} (half-play), {100 * (b / a - 1):+.1f} %",
+        f"{pv}, physical, {model.horizon:g} s", "underspecified", "#paper-gains")
+    hp = dist[(dist.campaign == "ga-haupt") & (dist.variant == "pi")]
+    mp = dist[(dist.campaign == "ga-matlab") & (dist.variant == "pi")]
+    bt = bounds[(bounds.variant == "pi") & (bounds.bounds != "default")]
+    rng_b = ", ".join(f"{r.bounds} {r.median_change_pct:+.0f} %" for r in bt.itertuples())
+    if len(hp) and len(mp):
+        h, m = float(hp["itae_median"].iloc[0]), float(mp["itae_median"].iloc[0])
+        gtxt = f"median ITAE (pi) {h:.4f} (Haupt) vs {m:.4f} (MATLAB), {100 * (m / h - 1):+.0f} %; bounds: {rng_b}"
+    else:
+        gtxt = "GA campaigns missing"
+    add("Table 2 GA", "population 40, mutation 0.2, selection 0.5, 100 generations, uniform mutation",
+        gtxt, "selection, crossover, bounds, initial population: project choices", "underspecified",
+        "#ga-distribution")
+    # Table 3's gains as a GA optimum: does any variant's GA land at or above the ITAE of Table 3's gains?
+    ga_all = dist[dist.campaign.isin(["ga-haupt", "ga-matlab"])]
+    best_share = ga_all.loc[ga_all["share_below_paper_gains"].idxmin()] if len(ga_all) else None
+    if best_share is not None:
+        worse = 1 - float(best_share["share_below_paper_gains"])
+        txt = (f"GA runs with ITAE above Table 3's gains': at most {100 * worse:.0f} % "
+               f"({best_share['variant']}, {best_share['ga']}); median gain distance "
+               f"{ga_all['median_gain_distance_log10'].min():.2f} to {ga_all['median_gain_distance_log10'].max():.2f}"
+               " decades")
+        verdict = "reproduced" if worse >= 0.05 else "not reproduced"
+    else:
+        txt, verdict = "GA campaigns missing", "not reproduced"
+    add("Table 3 gains are the GA's optimum", "kp 48.1875, ki 96.7149, kp1 5.9591, kd1 0.5060", txt,
+        "every variant, both GA readings, physical 1 deg total, 5 s", verdict, "#gains")
+    # the three numbers of Table 3 and Fig. 4: the closest reading of each
+    for key, label, tol, fmt, unit, anchor in (
+            ("itae", "Table 3 ITAE", TOL_ITAE_REL, "{:.4f}", "", "#paper-gains"),
+            ("overshoot_pct", "Fig. 4 overshoot", TOL_OVERSHOOT_PP, "{:.2f}", " %", "#paper-gains"),
+            ("rise_time_s", "Fig. 4 rise time", TOL_RISE_S, "{:.3f}", " s", "#paper-gains")):
+        err = (stable[key] / pub[key] - 1) if key == "itae" else (stable[key] - pub[key])
+        i = err.abs().idxmin()
+        r = stable.loc[i]
+        ok = abs(err.loc[i]) <= tol
+        rng = f"{fmt.format(stable[key].min())} to {fmt.format(stable[key].max())}{unit}"
+        add(label, fmt.format(pub[key]) + unit,
+            f"closest {fmt.format(r[key])}{unit} (all stable readings: {rng})", _reading(r),
+            "reproduced" if ok else "not reproduced", anchor)
+    c = consistency.set_index("case")
+    add("ITAE, overshoot and rise time together", f"{pub['itae']:g}, {pub['overshoot_pct']:g} %, "
+        f"{pub['rise_time_s']:g} s",
+        f"a second-order response with {pub['overshoot_pct']:g} % and {pub['rise_time_s']:g} s has ITAE "
+        f"{c.loc['second_order', 'itae']:.3f}; with ITAE {pub['itae']:g} it rises in "
+        f"{c.loc['second_order_at_paper_itae', 'rise_time_s']:.3f} s; any shape: ITAE >= "
+        f"{c.loc['bound', 'itae']:.4f}", "reference shapes, no plant",
+        "not reproduced" if c.loc["second_order", "itae_vs_paper"] > 1 + TOL_ITAE_REL else "reproduced",
+        "#consistency")
+    vs = paper[(paper.horizon_s == model.horizon)].groupby("variant")["stable"].all()
+    stab = ", ".join(f"{v} {'stable' if s else 'unstable'}" for v, s in vs.items())
+    add("Fig. 4 stable", "stable", stab, "Table 3 gains, every backlash reading",
+        "reproduced" if vs.any() else "not reproduced", "#margins")
+    m3 = margins[(margins.gains_source == "table3") & margins["stable_linear"]]
+    if len(m3):
+        pm = ", ".join(f"{r.variant} {r.phase_margin_deg:.1f} deg" for r in m3.itertuples())
+        ok = bool((m3["phase_margin_deg"] >= NEGLIGIBLE_PM_DEG).all())
+        add("Fig. 4 negligible oscillation", "negligible oscillation", f"phase margin {pm}",
+            f"contact loop, Pade(5); ringing if below {NEGLIGIBLE_PM_DEG:g} deg",
+            "reproduced" if ok else "not reproduced", "#margins")
+    feas = at_T[at_T["overshoot_pct"] < model.published.get("overshoot_limit_pct", 20.0)]
+    ga_feas = ga_all["feasible_share"].min() if len(ga_all) else math.nan
+    add("Design spec: overshoot < 20 %", "overshoot < 20 %",
+        f"Table 3 gains: {len(feas)} of {len(at_T)} stable readings; GA runs feasible: at least "
+        f"{100 * ga_feas:.0f} % per variant and reading", f"{model.horizon:g} s",
+        "reproduced" if len(feas) and ga_feas > 0.5 else "not reproduced", "#ga-distribution")
+    return pd.DataFrame(rows)
+
+
+def build_tables(model: Model, results: Path, tables: Path) -> dict[str, pd.DataFrame]:
+    """Read the campaigns and the paper-gains tables; write every table of the report as CSV."""
+    results, tables = Path(results), Path(tables)
+    paper = pd.read_csv(tables / "paper_gains.csv", keep_default_na=False, na_values=[""])
+    paper["stable"] = paper["stable"].astype(bool)
+    consistency = pd.read_csv(tables / "consistency.csv")
+    camp = {name: load_campaign(results, name) for name in CAMPAIGNS}
+    ga = pd.concat([camp["ga-haupt"][0], camp["ga-matlab"][0]], ignore_index=True)
+    hist = pd.concat([camp["ga-haupt"][1], camp["ga-matlab"][1]], ignore_index=True)
+    everything = pd.concat([c[0] for c in camp.values()], ignore_index=True)
+    best = best_known_table(everything)
+    out = {
+        "closest_reading": closest_reading_table(paper),
+        "ga_runs": ga_runs_table(ga, model),
+        "ga_distribution": ga_distribution_table(ga, paper, best, model),
+        "convergence": convergence_table(hist, ga),
+        "bounds": bounds_table(camp["ga-haupt"][0], {"tight": camp["bounds-tight"][::2],
+                                                     "wide": camp["bounds-wide"][::2]}, model),
+        "baselines": baselines_table(camp["baselines"][0]),
+        "best_known": best,
+        "margins": margins_table(model, best),
+    }
+    out["gain_distance"] = gain_distance_table(out["ga_runs"])
+    out["ledger"] = ledger_table(model, paper, consistency, out["ga_distribution"], out["bounds"], best,
+                                 out["margins"])
+    tables.mkdir(parents=True, exist_ok=True)
+    from ..atomic import atomic_write
+
+    for name, df in out.items():
+        atomic_write(tables / f"{name}.csv", lambda tmp, df=df: df.to_csv(tmp, index=False))
+    return out
