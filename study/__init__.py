@@ -8,6 +8,8 @@ The pipeline, one module per stage::
     discretise  (exact per-mode maps)      linear (python-control)
     engine      (numba kernels)            casadi_engine (cross-check)
     simulation  (simulate / evaluate -> Response / DataFrame)
+    objective, ga, optimizers, campaign    (tuning, seeded and resumable)
+    report      (paper_gains, tables, figures, document: `make report`)
     cli         (backlash-study ...)
 """
 

@@ -53,7 +53,7 @@ PUBLISHED_KEYS = {
     "ki": "N*m/rad",
     "kp1": "variant-dependent",
     "kd1": "variant-dependent",
-    "itae": "rad*s/s",
+    "itae": "rad*s",
     "overshoot_pct": "%",
     "rise_time_s": "s",
     "overshoot_limit_pct": "%",
@@ -70,10 +70,10 @@ GA_KEYS = {
 }
 TARGET_KEYS = {
     "ci_population": ("-", True), "ci_generations": ("-", True), "ci_seed": ("-", False),
-    "ci_itae_max": ("rad*s/s", True), "reproduced_rel_tol": ("-", True),
+    "ci_itae_max": ("rad*s", True), "reproduced_rel_tol": ("-", True),
 }
 # the reproduced metrics of Table 3's gains, per reading: paper_<metric>_<variant>_<backlash model>_<play>
-TARGET_METRIC_UNITS = {"itae": "rad*s/s", "overshoot_pct": "%", "rise_time_s": "s"}
+TARGET_METRIC_UNITS = {"itae": "rad*s", "overshoot_pct": "%", "rise_time_s": "s"}
 TARGET_READINGS = ("none_rigid", "deadzone_total", "deadzone_half", "physical_total", "physical_half")
 for _metric, _unit in TARGET_METRIC_UNITS.items():
     for _variant in ("parallel", "feedback", "pi"):

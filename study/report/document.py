@@ -79,7 +79,7 @@ def provenance(model: Model, results: Path, timings: pd.DataFrame) -> dict:
     """What produced the report: code, model, packages, machine, seeds, run times."""
     man = _manifests(results)
     return {
-        "generated_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "generated_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "code_version": code_version(), "model_file": model.path, "model_sha256": model.sha256,
         "model_fingerprint": model.fingerprint, "python": platform.python_version(),
         "packages": package_versions(), "machine": platform.platform(), "processor": platform.machine(),

@@ -10,19 +10,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import control as ct
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import control as ct  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from .. import linear  # noqa: E402
-from ..model_spec import Model  # noqa: E402
-from ..plotting import play_intervals  # noqa: E402
-from ..simulation import simulate  # noqa: E402
-from .paper_gains import _zeta, published, second_order  # noqa: E402
+from .. import linear
+from ..model_spec import Model
+from ..plotting import play_intervals
+from ..simulation import simulate
+from .paper_gains import _zeta, published
 
 GENES = ("kp", "ki", "kp1", "kd1")
 GENE_LABELS = {"kp": r"$k_p$", "ki": r"$k_i$", "kp1": r"$k_{p1}$", "kd1": r"$k_{d1}$"}

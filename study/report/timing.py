@@ -42,7 +42,7 @@ def run_stage(log: Path, stage: str, cmd: list[str]) -> int:
     status = subprocess.call(cmd)
     seconds = time.perf_counter() - t0
     log.parent.mkdir(parents=True, exist_ok=True)
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     with open(log, "a") as fh:
         fh.write(f"{os.environ.get('REPORT_RUN_ID', 'manual')}\t{stage}\t{seconds:.2f}\t{status}\t{stamp}\n")
     print(f"[{stage}] {seconds:.1f} s" + ("" if status == 0 else f" (failed, status {status})"), flush=True)
