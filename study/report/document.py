@@ -129,12 +129,16 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
         f"horizon, the closest stable reading ({overall['variant'].split(': ')[1].rstrip(')')}, "
         f"{_reading_label(overall)}, {overall['horizon_s']:g} s) has ITAE {fmt(overall['itae'])}, overshoot "
         f"{fmt(overall['overshoot_pct'], '.2f')} % and rise time {fmt(overall['rise_time_s'], '.3f')} s.")
+    gd_all = dist[dist.campaign.isin(["ga-haupt", "ga-matlab"])]
     if "pi" in ga_h.index:
-        add(f"- The GA finds far lower ITAE with other gains: the median over {int(ga_h.loc['pi', 'runs'])} seeds is "
-            f"{fmt(ga_h.loc['pi', 'itae_median'])} for the PI alone (bootstrap 95 % CI "
-            f"{fmt(ga_h.loc['pi', 'itae_ci_low'])}-{fmt(ga_h.loc['pi', 'itae_ci_high'])}); "
-            f"{fmt(100 * ga_h['share_below_paper_itae'].min(), '.0f')} % or more of the runs of every variant beat "
-            f"the paper's {pub['itae']:g}.")
+        med, own = ga_h.loc["pi", "itae_median"], ga_h.loc["pi", "paper_gains_itae"]
+        add(f"- The GA (Haupt reading) ends {'below' if med < own else 'above'} the ITAE of Table 3's own gains "
+            f"({fmt(own, '.4f')} for the PI alone): its median over {int(ga_h.loc['pi', 'runs'])} seeds is "
+            f"{fmt(med)} (bootstrap 95 % CI {fmt(ga_h.loc['pi', 'itae_ci_low'])}-"
+            f"{fmt(ga_h.loc['pi', 'itae_ci_high'])}), with other gains. Across variants and GA readings, "
+            f"{fmt(100 * gd_all['share_below_paper_itae'].min(), '.0f')} to "
+            f"{fmt(100 * gd_all['share_below_paper_itae'].max(), '.0f')} % of the runs beat the paper's "
+            f"{pub['itae']:g}.")
     add(f"- The three published numbers hardly fit together: a second-order response with {pub['overshoot_pct']:g} % "
         f"overshoot and a {pub['rise_time_s']:g} s rise time has ITAE {fmt(cons.loc['second_order', 'itae'], '.3f')}, "
         f"{fmt(cons.loc['second_order', 'itae_vs_paper'], '.1f')} times the paper's.\n")
@@ -229,9 +233,20 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
     add(f"A smooth response with {pub['overshoot_pct']:g} % overshoot and a {pub['rise_time_s']:g} s rise has an "
         f"ITAE of about {fmt(cons.loc['second_order', 'itae'], '.3f')}; the paper's ITAE {pub['itae']:g} needs a "
         f"rise in about {fmt(cons.loc['second_order_at_paper_itae', 'rise_time_s'], '.3f')} s at that overshoot, and "
-        f"even a straight ramp from 10 % at t = 0 has ITAE {fmt(cons.loc['ramp', 'itae'], '.4f')}. The numbers can "
-        "only hold together for a response that jumps most of the way at once and then creeps; the simulated "
-        "Table 3 response instead rises in a fifth of the time.\n")
+        f"even a straight ramp from 10 % at t = 0 has ITAE {fmt(cons.loc['ramp', 'itae'], '.4f')}.")
+    pi_sim = pg[(pg.variant == "pi") & (pg.backlash_model == "physical") & (pg.play == "total")
+                & (pg.horizon_s == model.horizon)]
+    if float(cons.loc["second_order", "itae_vs_paper"]) > 1 + T.TOL_ITAE_REL and \
+            float(cons.loc["ramp", "itae_vs_paper"]) > 1:
+        add("The three numbers can hold together only for a response that jumps most of the way at once and "
+            "then creeps, faster than a ramp at the start and slower than any smooth response later.")
+    else:
+        add("A response of ordinary shape can carry the three numbers together.")
+    if len(pi_sim):
+        r = pi_sim.iloc[0]
+        add(f"The simulated Table 3 response (pi, physical) rises in {fmt(r['rise_time_s'], '.3f')} s, "
+            f"{fmt(r['rise_time_s'] / pub['rise_time_s'], '.2f')} of the paper's rise time, with ITAE "
+            f"{fmt(r['itae'], '.4f')}.\n")
     add(figure("consistency", "The paper's overshoot and rise time (dotted lines) against second-order responses "
                "and the simulated Table 3 response."))
 
@@ -249,16 +264,21 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
                       "share_below_paper_itae": ("share below 0.0897", ".2f"),
                       "paper_gains_itae": ("Table 3 gains' ITAE", ".4f"),
                       "median_gap_pct": ("median above best known %", ".1f")}) + "\n")
-    worst = gd["share_below_paper_itae"].min()
-    add(f"Where the paper falls: its ITAE {pub['itae']:g} lies above at least {fmt(100 * worst, '.0f')} % of the "
-        "runs of every variant and reading, and the ITAE that Table 3's gains themselves give is above "
-        f"{fmt(100 * gd['share_below_paper_gains'].min(), '.0f')} % or more of them: Table 3 is not where this GA "
-        "ends, under either reading.")
+    verdict = L.set_index("claim")["verdict"].get("Table 3 gains are the GA's optimum", "")
+    add(f"Where the paper falls: its ITAE {pub['itae']:g} lies above {fmt(100 * gd['share_below_paper_itae'].min(), '.0f')}"
+        f" to {fmt(100 * gd['share_below_paper_itae'].max(), '.0f')} % of the runs, per variant and reading; the "
+        "ITAE that Table 3's gains themselves give lies above "
+        f"{fmt(100 * gd['share_below_paper_gains'].min(), '.0f')} to "
+        f"{fmt(100 * gd['share_below_paper_gains'].max(), '.0f')} % of them. "
+        + ("Table 3 is not where this GA ends, under either reading."
+           if verdict == "not reproduced" else "A typical run of this GA ends no better than Table 3."))
     if "pi" in ga_h.index and "pi" in ga_m.index:
-        add(f"The MATLAB-style reading lands higher (pi: median {fmt(ga_m.loc['pi', 'itae_median'])} against "
-            f"{fmt(ga_h.loc['pi', 'itae_median'])}): its two elites and scattered crossover collapse the population "
-            f"sooner ({fmt(ga_m.loc['pi', 'n_simulations_median'], '.0f')} distinct simulations per run against "
-            f"{fmt(ga_h.loc['pi', 'n_simulations_median'], '.0f')}).\n")
+        hi = ga_m.loc["pi", "itae_median"] > ga_h.loc["pi", "itae_median"]
+        add(f"The MATLAB-style reading lands {'higher' if hi else 'lower'} (pi: median "
+            f"{fmt(ga_m.loc['pi', 'itae_median'])} against {fmt(ga_h.loc['pi', 'itae_median'])} for Haupt's), with "
+            f"{fmt(ga_m.loc['pi', 'n_simulations_median'], '.0f')} distinct simulations per run against "
+            f"{fmt(ga_h.loc['pi', 'n_simulations_median'], '.0f')}"
+            + (": its elites and scattered crossover make the population collapse sooner.\n" if hi else ".\n"))
     add(figure("itae_distribution", "Best ITAE of each seed per variant and GA reading; the paper's ITAE (dashed), "
                "the ITAE of Table 3's gains (solid) and the best known (dotted)."))
     add(figure("convergence", "Median and interquartile band of the best objective against generation.",
@@ -389,4 +409,6 @@ def build_document(model: Model, results: Path, tables: Path, figures: Path, out
     md_path, html_path = out / "report.md", out / "report.html"
     atomic_write_text(md_path, md)
     atomic_write_text(html_path, render_html(md, out))
+    for p in [md_path, html_path, *tables.glob("*.csv"), tables / "provenance.json"]:
+        p.chmod(0o644)  # atomic writes start private; the report is for reading
     return md_path, html_path

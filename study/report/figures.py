@@ -231,11 +231,10 @@ def fig_bode(model: Model, margins: pd.DataFrame):
         fig, (am, ap) = plt.subplots(2, 1, sharex=True, figsize=(7.5, 6), constrained_layout=True)
         for r, L in _loops(model, margins):
             resp = ct.frequency_response(L, w)
-            mag, ph = np.abs(resp.complex).ravel(), np.unwrap(np.angle(resp.complex).ravel())
-            ph_deg = np.degrees(ph)
-            # bring the phase near the crossover to the (-360, 0] branch the margins refer to
-            k = np.argmin(np.abs(mag - 1))
-            ph_deg -= 360 * np.round((ph_deg[k] + 180) / 360)
+            mag = np.abs(resp.complex).ravel()
+            # phase on the branch [-360, 0): the lightly damped shaft modes flip it by 180 deg, and the
+            # margins are read where it crosses -180
+            ph_deg = -np.mod(-np.degrees(np.angle(resp.complex).ravel()), 360.0)
             ls = "-" if r.gains_source == "table3" else "--"
             lab = (f"{r.variant}, {'Table 3' if r.gains_source == 'table3' else 'best known'}: "
                    f"GM {r.gain_margin_db:.1f} dB, PM {r.phase_margin_deg:.1f} deg, delay margin "
@@ -253,7 +252,8 @@ def fig_bode(model: Model, margins: pd.DataFrame):
         ap.axhline(-180, color="0.4", lw=0.8)
         am.set_ylabel("|L| (dB)")
         am.set_ylim(-60, 60)
-        ap.set_ylim(-450, 0)
+        ap.set_ylim(-370, 10)
+        ap.set_yticks(range(-360, 1, 90))
         ap.set_ylabel("phase of L (deg)")
         ap.set_xlabel("frequency (rad/s)")
         am.legend(loc="lower left")

@@ -193,8 +193,11 @@ def bounds_table(default: pd.DataFrame, others: dict[str, tuple[pd.DataFrame, di
         upper = manifest["settings"]["upper"] if manifest else list(model.ga["upper"])
         for v, g in df.groupby("variant", sort=False):
             if name == "default":
-                seeds = set().union(*[set(o[0][o[0].variant == v]["seed"]) for o in others.values()]) if others else set()
-                g = g[g["seed"].isin(seeds)] if seeds else g
+                # the same variants and seeds as the other bounds' runs
+                seeds = set().union(*[set(o[0][o[0].variant == v]["seed"]) for o in others.values()])
+                if not seeds:
+                    continue
+                g = g[g["seed"].isin(seeds)]
                 base[v] = float(g["itae"].median())
             lo, hi = bootstrap_median_ci(g["itae"])
             med = float(g["itae"].median())
@@ -315,16 +318,18 @@ def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, d
     add("Table 2 GA", "population 40, mutation 0.2, selection 0.5, 100 generations, uniform mutation",
         gtxt, "selection, crossover, bounds, initial population: project choices", "underspecified",
         "#ga-distribution")
-    # Table 3's gains as a GA optimum: does any variant's GA land at or above the ITAE of Table 3's gains?
+    # Table 3's gains as the GA's result: does a typical (median) run of some variant and reading end no
+    # better than Table 3's gains do under the same reading?
     ga_all = dist[dist.campaign.isin(["ga-haupt", "ga-matlab"])]
-    best_share = ga_all.loc[ga_all["share_below_paper_gains"].idxmin()] if len(ga_all) else None
+    ga_ok = ga_all[np.isfinite(ga_all["share_below_paper_gains"])]
+    best_share = ga_ok.loc[ga_ok["share_below_paper_gains"].idxmin()] if len(ga_ok) else None
     if best_share is not None:
         worse = 1 - float(best_share["share_below_paper_gains"])
-        txt = (f"GA runs with ITAE above Table 3's gains': at most {100 * worse:.0f} % "
+        txt = (f"GA runs ending above the ITAE of Table 3's gains: at most {100 * worse:.0f} % "
                f"({best_share['variant']}, {best_share['ga']}); median gain distance "
                f"{ga_all['median_gain_distance_log10'].min():.2f} to {ga_all['median_gain_distance_log10'].max():.2f}"
                " decades")
-        verdict = "reproduced" if worse >= 0.05 else "not reproduced"
+        verdict = "reproduced" if worse >= 0.5 else "not reproduced"
     else:
         txt, verdict = "GA campaigns missing", "not reproduced"
     add("Table 3 gains are the GA's optimum", "kp 48.1875, ki 96.7149, kp1 5.9591, kd1 0.5060", txt,
