@@ -42,6 +42,12 @@ def fmt(x, spec: str = ".4g") -> str:
     return format(float(x), spec)
 
 
+def span(a, b, spec: str = ".0f", scale: float = 100.0) -> str:
+    """``a to b`` (scaled), or one number when they agree at the printed precision."""
+    x, y = fmt(scale * a, spec), fmt(scale * b, spec)
+    return x if x == y else f"{x} to {y}"
+
+
 def md_table(df: pd.DataFrame, columns: dict[str, tuple[str, str]]) -> str:
     """A GitHub markdown table of ``df``: ``columns`` maps a column to (header, format spec)."""
     heads = [h for h, _ in columns.values()]
@@ -136,9 +142,8 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
             f"({fmt(own, '.4f')} for the PI alone): its median over {int(ga_h.loc['pi', 'runs'])} seeds is "
             f"{fmt(med)} (bootstrap 95 % CI {fmt(ga_h.loc['pi', 'itae_ci_low'])}-"
             f"{fmt(ga_h.loc['pi', 'itae_ci_high'])}), with other gains. Across variants and GA readings, "
-            f"{fmt(100 * gd_all['share_below_paper_itae'].min(), '.0f')} to "
-            f"{fmt(100 * gd_all['share_below_paper_itae'].max(), '.0f')} % of the runs beat the paper's "
-            f"{pub['itae']:g}.")
+            f"{span(gd_all['share_below_paper_itae'].min(), gd_all['share_below_paper_itae'].max())} % of the runs "
+            f"beat the paper's {pub['itae']:g}.")
     add(f"- The three published numbers hardly fit together: a second-order response with {pub['overshoot_pct']:g} % "
         f"overshoot and a {pub['rise_time_s']:g} s rise time has ITAE {fmt(cons.loc['second_order', 'itae'], '.3f')}, "
         f"{fmt(cons.loc['second_order', 'itae_vs_paper'], '.1f')} times the paper's.\n")
@@ -200,7 +205,8 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
     at5["reading"] = [_reading_label(r) for _, r in at5.iterrows()]
     add(f"Table 3's gains in every variant and backlash reading, {model.horizon:g} s horizon "
         "([`tables/paper_gains.csv`](tables/paper_gains.csv) has the 2, 5 and 10 s horizons and every metric). "
-        "*total*: the 1 degree is the total play (SPEC default, alpha = 0.5 deg); *half*: it is the half-play.\n")
+        "*total*: the 1 degree is the total play (SPEC default, alpha = 0.5 deg); *half*: it is the half-play. "
+        "ITAE is in rad s throughout (the error is a speed, rad/s).\n")
     add(md_table(at5, {"variant": ("variant", ""), "reading": ("backlash, play", ""), "stable": ("stable", ""),
                        "itae": ("ITAE", ".4f"), "overshoot_pct": ("overshoot %", ".2f"),
                        "rise_time_s": ("rise 10-90 % (s)", ".3f"), "time_to_r0_s": ("0-100 % (s)", ".3f"),
@@ -265,11 +271,10 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
                       "paper_gains_itae": ("Table 3 gains' ITAE", ".4f"),
                       "median_gap_pct": ("median above best known %", ".1f")}) + "\n")
     verdict = L.set_index("claim")["verdict"].get("Table 3 gains are the GA's optimum", "")
-    add(f"Where the paper falls: its ITAE {pub['itae']:g} lies above {fmt(100 * gd['share_below_paper_itae'].min(), '.0f')}"
-        f" to {fmt(100 * gd['share_below_paper_itae'].max(), '.0f')} % of the runs, per variant and reading; the "
-        "ITAE that Table 3's gains themselves give lies above "
-        f"{fmt(100 * gd['share_below_paper_gains'].min(), '.0f')} to "
-        f"{fmt(100 * gd['share_below_paper_gains'].max(), '.0f')} % of them. "
+    add(f"Where the paper falls: its ITAE {pub['itae']:g} lies above "
+        f"{span(gd['share_below_paper_itae'].min(), gd['share_below_paper_itae'].max())} % of the runs, per variant "
+        "and reading; the ITAE that Table 3's gains themselves give (same reading) lies above "
+        f"{span(gd['share_below_paper_gains'].min(), gd['share_below_paper_gains'].max())} % of them. "
         + ("Table 3 is not where this GA ends, under either reading."
            if verdict == "not reproduced" else "A typical run of this GA ends no better than Table 3."))
     if "pi" in ga_h.index and "pi" in ga_m.index:
@@ -305,6 +310,17 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
                                "itae_ci_low": ("CI low", ".5f"), "itae_ci_high": ("CI high", ".5f"),
                                "itae_min": ("min", ".5f"), "feasible_share": ("feasible", ".2f"),
                                "median_change_pct": ("vs default %", "+.1f")}) + "\n")
+    bt = t["bounds"][t["bounds"].bounds == "tight"].set_index("variant")
+    own = pg[(pg.backlash_model == "physical") & (pg.play == "total") & (pg.horizon_s == model.horizon)]
+    own = own.set_index("variant")["itae"]
+    parts = [f"{v}: median {fmt(r.itae_median, '.4f')} against {fmt(own.get(v), '.4f')} for Table 3's gains"
+             for v, r in bt.iterrows()]
+    if parts:
+        below = all(r.itae_median < own.get(v, np.inf) for v, r in bt.iterrows())
+        add("Held within +-50 % of Table 3, the GA still ends " + ("below" if below else "near or above")
+            + " the ITAE of Table 3's own gains (" + "; ".join(parts) + "): "
+            + ("Table 3 is not the optimum even of a box around itself." if below else
+               "Table 3 is close to what a GA confined there finds.") + "\n")
 
     add('### 4.6 Baselines and the best-known optimum <a id="baselines"></a>\n')
     add("Other optimisers at the GA's budget ([`tables/baselines.csv`](tables/baselines.csv)):\n")
@@ -331,6 +347,14 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
                      "phase_margin_deg": ("phase margin (deg)", ".1f"),
                      "gain_crossover_rad_s": ("crossover (rad/s)", ".1f"),
                      "delay_margin_s": ("delay margin (s)", ".2e")}) + "\n")
+    mb = m[m.gains_source == "best_known"]
+    if len(mb):
+        add("Minimising ITAE on the load speed leaves the contact loop with little margin: the best-known optima "
+            "have phase margins of " + ", ".join(f"{fmt(r.phase_margin_deg, '.1f')} deg ({r.variant})"
+                                                  for r in mb.itertuples())
+            + " and gain margins of " + ", ".join(f"{fmt(r.gain_margin_db, '.2f')} dB ({r.variant})"
+                                                   for r in mb.itertuples())
+            + ". The objective does not see the motor speed ringing in the contact loop.\n")
     add(figure("bode", "Bode plot of the loop gain with the margins marked."))
     add(figure("nyquist", "Nyquist plot of the loop gain near -1."))
 

@@ -22,7 +22,8 @@ from ..simulation import simulate
 from .paper_gains import _zeta, published
 
 GENES = ("kp", "ki", "kp1", "kd1")
-GENE_LABELS = {"kp": r"$k_p$", "ki": r"$k_i$", "kp1": r"$k_{p1}$", "kd1": r"$k_{d1}$"}
+GENE_LABELS = {"kp": r"$k_p$ (N m s/rad)", "ki": r"$k_i$ (N m/rad)", "kp1": r"$k_{p1}$ (by variant)",
+               "kd1": r"$k_{d1}$ (by variant)"}
 VARIANT_ORDER = ("pi", "parallel", "feedback", "series")
 COLORS = {"pi": "#1f77b4", "parallel": "#2ca02c", "feedback": "#9467bd", "series": "#d62728",
           "paper": "#d62728", "optimum": "#1f77b4", "haupt": "#1f77b4", "matlab": "#ff7f0e"}
@@ -125,7 +126,7 @@ def fig_convergence(conv: pd.DataFrame, pub_itae: float, best: pd.DataFrame):
                 ax.axhline(bk[v], color="k", ls=":", lw=0.9, label="best known")
             ax.set_yscale("log")
             ax.set_title(v)
-            ax.set_ylabel("best objective J (ITAE when feasible)")
+            ax.set_ylabel("best J (ITAE in rad s when feasible)")
         for ax in axs[-1]:
             ax.set_xlabel("generation")
         axs.flat[0].legend(loc="upper right")
@@ -165,7 +166,7 @@ def fig_itae_distribution(ga_runs: pd.DataFrame, paper: pd.DataFrame, best: pd.D
         ax.plot([], [], color="k", ls=":", label="best known (any optimiser)")
         ax.set_xticks(ticks, labels)
         ax.set_yscale("log")
-        ax.set_ylabel("best ITAE of a run (rad)")
+        ax.set_ylabel("best ITAE of a run (rad s)")
         ax.set_title("The GA rerun: best ITAE of each seed, per variant and GA reading")
         ax.legend(loc="upper right")
     return fig

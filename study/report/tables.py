@@ -325,8 +325,10 @@ def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, d
     best_share = ga_ok.loc[ga_ok["share_below_paper_gains"].idxmin()] if len(ga_ok) else None
     if best_share is not None:
         worse = 1 - float(best_share["share_below_paper_gains"])
-        txt = (f"GA runs ending above the ITAE of Table 3's gains: at most {100 * worse:.0f} % "
-               f"({best_share['variant']}, {best_share['ga']}); median gain distance "
+        lead = ("no GA run of any variant or reading ends above the ITAE of Table 3's gains" if worse == 0 else
+                f"GA runs ending above the ITAE of Table 3's gains: at most {100 * worse:.0f} % "
+                f"({best_share['variant']}, {best_share['ga']})")
+        txt = (f"{lead}; median gain distance "
                f"{ga_all['median_gain_distance_log10'].min():.2f} to {ga_all['median_gain_distance_log10'].max():.2f}"
                " decades")
         verdict = "reproduced" if worse >= 0.5 else "not reproduced"
