@@ -13,11 +13,16 @@ export MPLBACKEND := Agg
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_.-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/^([^:]+):.*## (.*)/  \1\t\2/' | expand -t 18
 
+# the set-up is timed like the report's stages (it is the first stage of `make report` on a fresh machine)
 $(STAMP): requirements.lock pyproject.toml
-	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.lock
-	$(VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps -e .
-	touch $@
+	@start=$$(date +%s.%N); \
+	$(PYTHON) -m venv $(VENV) \
+	&& $(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.lock \
+	&& $(VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps -e . \
+	&& touch $@; rc=$$?; mkdir -p $(dir $(TIMES)); \
+	awk -v s=$$start -v e=$$(date +%s.%N) -v id=$(REPORT_RUN_ID) -v rc=$$rc -v t=$$(date -u +%Y-%m-%dT%H:%M:%SZ) \
+		'BEGIN { printf "%s\tsetup\t%.2f\t%d\t%s\n", id, e - s, rc, t }' >> $(TIMES); \
+	echo "[setup] virtualenv $(VENV) from requirements.lock"; exit $$rc
 
 setup: $(STAMP) ## create the virtualenv .venv from requirements.lock (idempotent)
 

@@ -190,6 +190,7 @@ def fig_gain_pairs(ga_runs: pd.DataFrame, model: Model):
                         ax.hist(ga_runs[ga_runs.variant == v][gx], bins=bins, histtype="step", color=COLORS[v])
                     ax.axvline(paper[gx], color="k", ls="--", lw=0.9)
                     ax.set_xscale("log")
+                    ax.set_ylabel("runs")
                 elif i > j:
                     for v in variants:
                         if v == "pi" and ({gx, gy} & {"kp1", "kd1"}):
@@ -204,7 +205,7 @@ def fig_gain_pairs(ga_runs: pd.DataFrame, model: Model):
                     ax.axis("off")
                 if i == 3:
                     ax.set_xlabel(GENE_LABELS[gx])
-                if j == 0 and i > 0:
+                if j == 0 and i > 0 and i != j:
                     ax.set_ylabel(GENE_LABELS[gy])
         leg = axs[0, 3]
         for v in variants:
