@@ -62,8 +62,10 @@ TIGHT_UPPER := 72.28,145.07,8.939,0.7590
 WIDE_LOWER := 0.01,0.01,0.01,0.001
 WIDE_UPPER := 500,1000,100,10
 
-CAMPAIGNS := $(addsuffix /results.parquet,$(addprefix $(RESULTS)/,ga-haupt ga-matlab bounds-tight bounds-wide baselines))
-TABLE_NAMES := ledger closest_reading ga_distribution ga_runs convergence gain_distance bounds baselines best_known margins
+CAMPAIGNS := $(addsuffix /results.parquet,$(addprefix $(RESULTS)/,ga-haupt ga-matlab bounds-tight bounds-wide readings \
+	baselines))
+TABLE_NAMES := ledger closest_reading ga_distribution ga_runs convergence gain_distance bounds readings baselines \
+	best_known margins
 PAPER_TABLES := $(patsubst %,$(OUT)/tables/%.csv,paper_gains consistency engine_check)
 TABLES := $(PAPER_TABLES) $(patsubst %,$(OUT)/tables/%.csv,$(TABLE_NAMES))
 FIGURE_NAMES := fig4_pi fig4_parallel fig4_feedback fig4_series convergence itae_distribution gains_pairs bode nyquist consistency
@@ -86,6 +88,10 @@ $(RESULTS)/bounds-tight/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
 $(RESULTS)/bounds-wide/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
 	$(TIMED) campaign:bounds-wide -- $(CAMPAIGN) --variants pi,parallel --ga haupt --seeds $(SENSITIVITY_SEEDS) \
 		--lower $(WIDE_LOWER) --upper $(WIDE_UPPER) --out $(@D)
+
+$(RESULTS)/readings/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
+	$(TIMED) campaign:readings -- $(CAMPAIGN) --variants pi --ga haupt --backlash-model deadzone,physical \
+		--play total,half --seeds $(SENSITIVITY_SEEDS) --out $(@D)
 
 $(RESULTS)/baselines/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
 	$(TIMED) campaign:baselines -- $(CAMPAIGN) --variants $(ALL_VARIANTS) --optimizer de,nelder-mead,cma,pymoo-ga \

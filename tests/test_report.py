@@ -37,6 +37,8 @@ def built(tmp_path_factory):
                  ga_overrides={**TINY, "lower": (24.0, 48.0, 3.0, 0.25), "upper": (72.0, 145.0, 9.0, 0.76)})
     run_campaign(res / "bounds-wide", variants=("pi",), seeds=(0, 1), progress=False,
                  ga_overrides={**TINY, "upper": (500.0, 1000.0, 100.0, 10.0)})
+    run_campaign(res / "readings", variants=("pi",), backlash_models=("deadzone", "physical"), plays=("total", "half"),
+                 seeds=(0, 1), **kw)
     run_campaign(res / "baselines", variants=("pi", "feedback"), optimizers=("de", "nelder-mead"), seeds=(0,),
                  budget=30, progress=False)
     tables = out / "tables"
@@ -98,6 +100,13 @@ def test_bounds_table_compares_on_the_same_seeds(built):
     assert set(b[b.bounds == "default"]["variant"]) == {"pi"}
     assert (b[b.bounds == "default"]["runs"] == 2).all()
     assert b[b.bounds == "tight"]["lower"].iloc[0].startswith("24")
+
+
+def test_readings_table_is_against_physical_total(built):
+    r = built["tables"]["readings"].set_index(["backlash_model", "play"])
+    assert len(r) == 4 and (r["runs"] == 2).all()
+    assert r.loc[("physical", "total"), "median_change_pct"] == 0.0
+    assert np.isfinite(r.loc[("physical", "half"), "paper_gains_itae"])
 
 
 def test_figures_written_png_and_svg(built):

@@ -39,7 +39,8 @@ def fmt(x, spec: str = ".4g") -> str:
         return str(int(x))
     if isinstance(x, str):
         return x
-    return format(float(x), spec)
+    out = format(float(x), spec)
+    return re.sub(r"^-(?=0(\.0*)?$)", "+" if spec.startswith("+") else "", out)  # no "-0.0"
 
 
 def span(a, b, spec: str = ".0f", scale: float = 100.0) -> str:
@@ -71,7 +72,7 @@ def _reading_label(r) -> str:
 
 def _load(tables: Path) -> dict[str, pd.DataFrame]:
     names = ["ledger", "paper_gains", "consistency", "engine_check", "closest_reading", "ga_distribution",
-             "ga_runs", "convergence", "gain_distance", "bounds", "baselines", "best_known", "margins"]
+             "ga_runs", "convergence", "gain_distance", "bounds", "readings", "baselines", "best_known", "margins"]
     out = {n: pd.read_csv(tables / f"{n}.csv") for n in names}
     out["paper_gains"]["stable"] = out["paper_gains"]["stable"].astype(bool)
     return out
@@ -173,7 +174,7 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
     add(f"- Fig. 4: overshoot {pub['overshoot_pct']:g} %, rise time about {pub['rise_time_s']:g} s, \"stable\" with "
         "\"negligible oscillation\".\n")
 
-    add("## 3. What was done\n")
+    add('## 3. What was done <a id="methods"></a>\n')
     add("- **Plant** (SPEC sections 2-6, `study/plant.py`): a CasADi symbolic hybrid model, two masses, the shaft, "
         "three backlash models (`none`, `deadzone`, `physical`: the play in series with the damped shaft), the delay "
         "and lag of the actuator, and four controller structures: `pi` (no compensator), `parallel` "
@@ -322,7 +323,18 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
             + ("Table 3 is not the optimum even of a box around itself." if below else
                "Table 3 is close to what a GA confined there finds.") + "\n")
 
-    add('### 4.6 Baselines and the best-known optimum <a id="baselines"></a>\n')
+    add('### 4.6 Sensitivity to the backlash reading <a id="readings"></a>\n')
+    add("The paper's \"1 degree\" and its backlash block leave two choices open: the model (play in series with "
+        "the damped shaft, or a deadzone on the twist) and whether 1 degree is the total play or the half-play. "
+        "The Haupt GA for pi under each, on the same seeds ([`tables/readings.csv`](tables/readings.csv)):\n")
+    add(md_table(t["readings"], {"variant": ("variant", ""), "backlash_model": ("backlash", ""), "play": ("play", ""),
+                                 "runs": ("runs", ""), "itae_median": ("median ITAE", ".5f"),
+                                 "itae_ci_low": ("CI low", ".5f"), "itae_ci_high": ("CI high", ".5f"),
+                                 "itae_min": ("min", ".5f"), "feasible_share": ("feasible", ".2f"),
+                                 "kp": ("kp", ".4g"), "ki": ("ki", ".4g"),
+                                 "paper_gains_itae": ("Table 3 gains' ITAE", ".4f"),
+                                 "median_change_pct": ("vs physical, total %", "+.1f")}) + "\n")
+    add('### 4.7 Baselines and the best-known optimum <a id="baselines"></a>\n')
     add("Other optimisers at the GA's budget ([`tables/baselines.csv`](tables/baselines.csv)):\n")
     add(md_table(t["baselines"], {"optimizer": ("optimiser", ""), "variant": ("variant", ""), "seed": ("seed", ""),
                                   "itae": ("ITAE", ".5f"), "overshoot_pct": ("overshoot %", ".2f"),
@@ -337,7 +349,7 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
                         "kp1": ("kp1", ".5g"), "kd1": ("kd1", ".5g"), "campaign": ("found by", ""),
                         "optimizer": ("optimiser", ""), "seed": ("seed", "")}) + "\n")
 
-    add('### 4.7 Stability and margins <a id="margins"></a>\n')
+    add('### 4.8 Stability and margins <a id="margins"></a>\n')
     add("The loop with the gear in contact, the delay by a Pade(5) approximant, broken at the motor-speed "
         "measurement ([`tables/margins.csv`](tables/margins.csv)):\n")
     m = t["margins"].copy()
@@ -363,16 +375,17 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
         ("how C and P are connected (the block diagram is not in the text)",
          "four variants, all reported", "[4.1](#paper-gains), [4.3](#ga-distribution)"),
         ("where the backlash sits; deadzone or play in series with the shaft",
-         f"`{model.backlash_model}` by default, `deadzone` and `none` reported", "[4.1](#paper-gains)"),
-        ("1 degree: total play or half-play", "total play by default, half-play reported", "[4.1](#paper-gains)"),
+         f"`{model.backlash_model}` by default, `deadzone` and `none` reported", "[4.1](#paper-gains), [4.6](#readings)"),
+        ("1 degree: total play or half-play", "total play by default, half-play reported",
+         "[4.1](#paper-gains), [4.6](#readings)"),
         ("horizon of the ITAE", f"{model.horizon:g} s; 2 and 10 s reported", "[4.1](#paper-gains)"),
         ("the rise-time definition", "10-90 % (SPEC); 0-100 % reported", "[4.1](#paper-gains)"),
         ("GA selection, crossover, elitism", "Haupt & Haupt by default; MATLAB `ga` defaults reported",
          "[4.3](#ga-distribution)"),
         ("search bounds and initial population", "bounds above, uniform start; Table 3 +-50 % and 5x wider reported",
          "[4.5](#bounds)"),
-        ("handling of infeasible or unstable candidates", "finite penalties above any feasible ITAE", "[3](#ledger)"),
-        ("solver and step of Simulink", f"exact switching, {1e3 * model.numerics.h:g} ms steps", "[3](#ledger)"),
+        ("handling of infeasible or unstable candidates", "finite penalties above any feasible ITAE", "[3](#methods)"),
+        ("solver and step of Simulink", f"exact switching, {1e3 * model.numerics.h:g} ms steps", "[3](#methods)"),
     ], columns=["open point", "choice", "measured in"])
     add(md_table(obstacles, {c: (c, "") for c in obstacles.columns}) + "\n")
 

@@ -15,6 +15,7 @@ ga_runs            every GA run, with its gains' distance to Table 3's
 convergence        per variant, GA reading and generation: median and IQR of the best J
 gain_distance      per variant and GA reading: how far the GA's gains are from Table 3's
 bounds             the GA's result under other search bounds
+readings           the GA's result under other backlash models and play readings
 baselines          other optimisers at the same budget
 best_known         per variant: the lowest ITAE found by any run of any campaign
 margins            the contact loop's gain, phase and delay margins, Table 3 and best-known
@@ -41,6 +42,7 @@ CAMPAIGNS = {
     "ga-matlab": "GA, MATLAB ga defaults reading, 50 seeds",
     "bounds-tight": "GA (Haupt), bounds Table 3 +-50 %",
     "bounds-wide": "GA (Haupt), bounds 5x wider",
+    "readings": "GA (Haupt), pi, deadzone and physical backlash, total play and half-play",
     "baselines": "DE, Nelder-Mead, CMA-ES, pymoo GA at the GA's budget",
 }
 GENES = ("kp", "ki", "kp1", "kd1")
@@ -210,6 +212,30 @@ def bounds_table(default: pd.DataFrame, others: dict[str, tuple[pd.DataFrame, di
     return pd.DataFrame(rows)
 
 
+def readings_table(df: pd.DataFrame, paper: pd.DataFrame, model: Model) -> pd.DataFrame:
+    """The GA (Haupt) under each backlash model and play reading, on the same seeds.
+
+    Columns: ``variant, backlash_model, play, runs``, ``itae_median,
+    itae_ci_low, itae_ci_high, itae_min, itae_max``, ``feasible_share``,
+    median gains, ``paper_gains_itae`` (Table 3's gains, same reading) and
+    ``median_change_pct`` (against physical backlash, total play).
+    """
+    rows = []
+    ref = paper[paper.horizon_s == model.horizon].set_index(["variant", "backlash_model", "play"])["itae"]
+    for (v, bm, pl), g in df.groupby(["variant", "backlash_model", "play"], sort=False):
+        lo, hi = bootstrap_median_ci(g["itae"])
+        rows.append({"variant": v, "backlash_model": bm, "play": pl, "runs": len(g),
+                     "itae_median": float(g["itae"].median()), "itae_ci_low": lo, "itae_ci_high": hi,
+                     "itae_min": float(g["itae"].min()), "itae_max": float(g["itae"].max()),
+                     "feasible_share": float(g["feasible"].mean()), **{k: float(g[k].median()) for k in GENES},
+                     "paper_gains_itae": float(ref.get((v, bm, pl), math.nan))})
+    out = pd.DataFrame(rows)
+    base = out[(out.backlash_model == "physical") & (out.play == "total")].set_index("variant")["itae_median"]
+    out["median_change_pct"] = [100 * (m / base[v] - 1) if v in base.index else math.nan
+                                for v, m in zip(out["variant"], out["itae_median"])]
+    return out
+
+
 def baselines_table(df: pd.DataFrame) -> pd.DataFrame:
     """One row per baseline run: ``optimizer, variant, seed, itae, overshoot_pct, feasible``, gains,
     ``n_simulations, wall_s``."""
@@ -276,7 +302,8 @@ def _reading(r) -> str:
 
 
 def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, dist: pd.DataFrame,
-                 bounds: pd.DataFrame, best: pd.DataFrame, margins: pd.DataFrame) -> pd.DataFrame:
+                 bounds: pd.DataFrame, readings: pd.DataFrame, best: pd.DataFrame,
+                 margins: pd.DataFrame) -> pd.DataFrame:
     """The claim ledger: one row per claim of SPEC section 1.
 
     Columns: ``claim``, ``paper_value``, ``reproduced`` (the value or range
@@ -303,9 +330,13 @@ def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, d
     phys = at_T[(at_T.backlash_model == "physical")].set_index(["variant", "play"])
     pv = "pi" if ("pi", "total") in phys.index else at_T["variant"].iloc[0]
     a, b = float(phys.loc[(pv, "total"), "itae"]), float(phys.loc[(pv, "half"), "itae"])
+    rd = readings[(readings.variant == pv) & ~((readings.backlash_model == "physical") & (readings.play == "total"))]
+    ga_txt = ("; GA median under deadzone / half-play: " + ", ".join(
+        f"{r.backlash_model} {r.play} {round(r.median_change_pct, 1) + 0.0:+.1f} %" for r in rd.itertuples())
+        if len(rd) else "")
     add("Backlash 1 degree", "1 deg, gear at the motor, ratio 1",
-        f"ITAE {a:.4f} (total play) vs {b:.4f} (half-play), {100 * (b / a - 1):+.1f} %",
-        f"{pv}, physical, {model.horizon:g} s", "underspecified", "#paper-gains")
+        f"Table 3 gains: ITAE {a:.4f} (total play) vs {b:.4f} (half-play), {100 * (b / a - 1):+.1f} %{ga_txt}",
+        f"{pv}, {model.horizon:g} s; against physical, total play", "underspecified", "#readings")
     hp = dist[(dist.campaign == "ga-haupt") & (dist.variant == "pi")]
     mp = dist[(dist.campaign == "ga-matlab") & (dist.variant == "pi")]
     bt = bounds[(bounds.variant == "pi") & (bounds.bounds != "default")]
@@ -396,13 +427,14 @@ def build_tables(model: Model, results: Path, tables: Path) -> dict[str, pd.Data
         "convergence": convergence_table(hist, ga),
         "bounds": bounds_table(camp["ga-haupt"][0], {"tight": camp["bounds-tight"][::2],
                                                      "wide": camp["bounds-wide"][::2]}, model),
+        "readings": readings_table(camp["readings"][0], paper, model),
         "baselines": baselines_table(camp["baselines"][0]),
         "best_known": best,
         "margins": margins_table(model, best),
     }
     out["gain_distance"] = gain_distance_table(out["ga_runs"])
-    out["ledger"] = ledger_table(model, paper, consistency, out["ga_distribution"], out["bounds"], best,
-                                 out["margins"])
+    out["ledger"] = ledger_table(model, paper, consistency, out["ga_distribution"], out["bounds"],
+                                 out["readings"], best, out["margins"])
     tables.mkdir(parents=True, exist_ok=True)
     from ..atomic import atomic_write
 
