@@ -75,27 +75,19 @@ FIGURES := $(foreach f,$(FIGURE_NAMES),$(OUT)/figures/$(f).png $(OUT)/figures/$(
 report: $(OUT)/report.html $(OUT)/report.md ## the whole study: campaigns, tables, figures, report/report.{md,html}
 	@$(PY) -m study.report.timing $(TIMES) --summary
 
-$(RESULTS)/ga-haupt/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
-	$(TIMED) campaign:ga-haupt -- $(CAMPAIGN) --variants $(ALL_VARIANTS) --ga haupt --seeds $(SEEDS) --out $(@D)
+# each campaign's grid; one rule runs them all
+CAMPAIGN_ARGS_ga-haupt := --variants $(ALL_VARIANTS) --ga haupt --seeds $(SEEDS)
+CAMPAIGN_ARGS_ga-matlab := --variants $(ALL_VARIANTS) --ga matlab --seeds $(SEEDS)
+CAMPAIGN_ARGS_bounds-tight := --variants pi,parallel --ga haupt --seeds $(SENSITIVITY_SEEDS) \
+	--lower $(TIGHT_LOWER) --upper $(TIGHT_UPPER)
+CAMPAIGN_ARGS_bounds-wide := --variants pi,parallel --ga haupt --seeds $(SENSITIVITY_SEEDS) \
+	--lower $(WIDE_LOWER) --upper $(WIDE_UPPER)
+CAMPAIGN_ARGS_readings := --variants pi --ga haupt --backlash-model deadzone,physical --play total,half \
+	--seeds $(SENSITIVITY_SEEDS)
+CAMPAIGN_ARGS_baselines := --variants $(ALL_VARIANTS) --optimizer de,nelder-mead,cma,pymoo-ga --seeds 0
 
-$(RESULTS)/ga-matlab/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
-	$(TIMED) campaign:ga-matlab -- $(CAMPAIGN) --variants $(ALL_VARIANTS) --ga matlab --seeds $(SEEDS) --out $(@D)
-
-$(RESULTS)/bounds-tight/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
-	$(TIMED) campaign:bounds-tight -- $(CAMPAIGN) --variants pi,parallel --ga haupt --seeds $(SENSITIVITY_SEEDS) \
-		--lower $(TIGHT_LOWER) --upper $(TIGHT_UPPER) --out $(@D)
-
-$(RESULTS)/bounds-wide/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
-	$(TIMED) campaign:bounds-wide -- $(CAMPAIGN) --variants pi,parallel --ga haupt --seeds $(SENSITIVITY_SEEDS) \
-		--lower $(WIDE_LOWER) --upper $(WIDE_UPPER) --out $(@D)
-
-$(RESULTS)/readings/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
-	$(TIMED) campaign:readings -- $(CAMPAIGN) --variants pi --ga haupt --backlash-model deadzone,physical \
-		--play total,half --seeds $(SENSITIVITY_SEEDS) --out $(@D)
-
-$(RESULTS)/baselines/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
-	$(TIMED) campaign:baselines -- $(CAMPAIGN) --variants $(ALL_VARIANTS) --optimizer de,nelder-mead,cma,pymoo-ga \
-		--seeds 0 --out $(@D)
+$(CAMPAIGNS): $(RESULTS)/%/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
+	$(TIMED) campaign:$* -- $(CAMPAIGN) $(CAMPAIGN_ARGS_$*) --out $(@D)
 
 $(PAPER_TABLES) &: $(MODEL) $(ENGINE) study/report/paper_gains.py | $(STAMP)
 	$(TIMED) paper-gains -- $(PY) -m study.report paper-gains --model $(MODEL) --out $(OUT)/tables

@@ -1,8 +1,6 @@
 """The command line: SPEC JSON, files, and one-line errors with exit status 2."""
 
 import json
-import subprocess
-import sys
 
 import pandas as pd
 import pytest
@@ -31,9 +29,8 @@ def test_simulate_json_has_spec_keys(capsys, variant, bm):
         assert d["diverged"] or d["itae"] is not None
 
 
-def test_python_m_study_is_the_same_program():
-    out = subprocess.run([sys.executable, "-m", "study", "simulate", "--json", "--horizon", "1"],
-                         capture_output=True, text=True, check=True)
+def test_python_m_study_is_the_same_program(cli):
+    out = cli("simulate", "--json", "--horizon", "1", check=True)
     assert json.loads(out.stdout)["horizon_s"] == 1.0
 
 
@@ -60,10 +57,18 @@ def test_csv_and_plot(tmp_path, capsys):
         (["simulate", "--model", "/nonexistent.toml"], "cannot read model file"),
         (["simulate", "--horizon", "abc"], "invalid float value"),
         (["simulate", "--csv", "/nonexistent/dir/r.csv"], "does not exist"),
+        (["tune", "--population", "1"], "population must be at least 2"),
+        (["tune", "--mutation-rate", "1.5"], "mutation rate must be in [0, 1]"),
+        (["tune", "--optimizer", "simplex"], "unknown optimiser 'simplex'"),
+        (["tune", "--ga", "darwin"], "unknown GA reading 'darwin'"),
+        (["campaign", "--out", "/tmp/x", "--seeds", "5-1"], "reversed"),
+        (["campaign", "--out", "/tmp/x", "--variants", "pid"], "unknown variant"),
+        (["tune", "--upper", "1,2,3"], "bounds must be 4 finite numbers"),
+        (["tune", "--lower", "5,5,5,5", "--upper", "1,1,1,1"], "bounds reversed"),
     ],
 )
-def test_bad_input_exits_2_with_one_line(argv, needle):
-    out = subprocess.run([sys.executable, "-m", "study", *argv], capture_output=True, text=True)
+def test_bad_input_exits_2_with_one_line(cli, argv, needle):
+    out = cli(*argv)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr

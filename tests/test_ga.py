@@ -1,8 +1,6 @@
 """The GA of Table 2 and the baselines: optimum finding, determinism, constraints, bad settings."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pandas as pd
@@ -98,38 +96,16 @@ def test_ci_target_a_short_seeded_run_meets_the_design_spec():
     assert res.metrics["itae"] <= t["ci_itae_max"]
 
 
-def run_cli(*argv):
-    return subprocess.run([sys.executable, "-m", "study", *argv], capture_output=True, text=True)
-
-
-@pytest.mark.parametrize(
-    "argv,needle",
-    [
-        (["tune", "--population", "1"], "population must be at least 2"),
-        (["tune", "--mutation-rate", "1.5"], "mutation rate must be in [0, 1]"),
-        (["tune", "--optimizer", "simplex"], "unknown optimiser 'simplex'"),
-        (["tune", "--ga", "darwin"], "unknown GA reading 'darwin'"),
-        (["campaign", "--out", "/tmp/x", "--seeds", "5-1"], "reversed"),
-        (["campaign", "--out", "/tmp/x", "--variants", "pid"], "unknown variant"),
-    ],
-)
-def test_bad_settings_exit_2_with_one_line(argv, needle):
-    out = run_cli(*argv)
-    assert out.returncode == 2
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0], out.stderr
-
-
-def test_reversed_bounds_in_a_model_file(tmp_path):
+def test_reversed_bounds_in_a_model_file(tmp_path, cli):
     text = MODEL.path and open(MODEL.path).read()
     bad = tmp_path / "m.toml"
     bad.write_text(text.replace("lower = { value = [0.01, 0.01, 0.01, 0.001]", "lower = { value = [200.0, 0.01, 0.01, 0.001]"))
-    out = run_cli("tune", "--model", str(bad))
+    out = cli("tune", "--model", str(bad))
     assert out.returncode == 2 and "bounds reversed" in out.stderr
 
 
-def test_tune_json():
-    out = run_cli("tune", "--seed", "0", "--population", "8", "--generations", "2", "--json")
+def test_tune_json(cli):
+    out = cli("tune", "--seed", "0", "--population", "8", "--generations", "2", "--json")
     d = json.loads(out.stdout)
     assert set(d["gains"]) == {"kp", "ki", "kp1", "kd1"}
     for k in ("itae", "overshoot_pct", "rise_time_s", "objective", "seed", "n_simulations", "wall_s"):

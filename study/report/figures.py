@@ -19,7 +19,7 @@ from .. import linear
 from ..model_spec import Model
 from ..plotting import play_intervals
 from ..simulation import simulate
-from .paper_gains import _zeta, published
+from .paper_gains import _zeta, published, second_order_step
 
 GENES = ("kp", "ki", "kp1", "kd1")
 GENE_LABELS = {"kp": r"$k_p$ (N m s/rad)", "ki": r"$k_i$ (N m/rad)", "kp1": r"$k_{p1}$ (by variant)",
@@ -98,15 +98,16 @@ def fig_reproduction(model: Model, variant: str, optimum=None, t_max: float = 2.
         axs[3].set_xlim(0, t_max)
         axs[2].text(0.01, 0.04, "shaded: gear in the play (Table 3 gains)", transform=axs[2].transAxes,
                     fontsize=7, color="0.3")
-        # keep the axes readable when a response diverges
-        for a_ in axs[1:3]:
-            ys = [y for _, r, _, _ in resp for y in ((r.wm,) if a_ is axs[1] else (r.Ts, r.Tm))]
-            finite = np.concatenate([y[np.abs(y) < 50 * max(1.0, np.median(np.abs(y)) + 1)] for y in ys])
-            if finite.size:
-                lo, hi = np.percentile(finite, [0.5, 99.5])
-                pad = 0.1 * (hi - lo + 1e-9)
-                a_.set_ylim(lo - pad, hi + pad)
+        _robust_ylim(axs[1], [r.wm for _, r, _, _ in resp])
+        _robust_ylim(axs[2], [y for _, r, _, _ in resp for y in (r.Ts, r.Tm)])
     return fig
+
+
+def _robust_ylim(ax, signals) -> None:
+    """Limits from the 0.5-99.5 % range of the signals: a diverging response does not flatten the others."""
+    lo, hi = np.percentile(np.concatenate(signals), [0.5, 99.5])
+    pad = 0.1 * (hi - lo + 1e-9)
+    ax.set_ylim(lo - pad, hi + pad)
 
 
 def fig_convergence(conv: pd.DataFrame, pub_itae: float, best: pd.DataFrame):
@@ -297,9 +298,7 @@ def fig_consistency(model: Model, consistency: pd.DataFrame, variant: str = "pi"
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
         for case, ls in (("second_order", "-"), ("second_order_at_paper_itae", "--")):
-            wn = float(c.loc[case, "wn_rad_s"])
-            wd = np.sqrt(1 - z * z)
-            y = 1 - np.exp(-z * wn * t) * (np.cos(wd * wn * t) + z / wd * np.sin(wd * wn * t))
+            y, _ = second_order_step(z, float(c.loc[case, "wn_rad_s"]), t)
             ax.plot(t, y, color="0.35", ls=ls, lw=1.1,
                     label=f"2nd order, {pub['overshoot_pct']:g} %, rise {c.loc[case, 'rise_time_s']:.3f} s: "
                           f"ITAE {c.loc[case, 'itae']:.4f}")

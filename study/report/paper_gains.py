@@ -114,14 +114,19 @@ def _zeta(overshoot_pct: float) -> float:
     return -L / math.sqrt(math.pi ** 2 + L ** 2)
 
 
-def second_order(zeta: float, wn: float, horizon: float, n: int = 100_001) -> dict:
-    """SPEC metrics of ``wn^2/(s^2 + 2 zeta wn s + wn^2)``'s unit step, on a fine grid with exact slopes."""
-    t = np.linspace(0.0, horizon, n)
+def second_order_step(zeta: float, wn: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit step of ``wn^2/(s^2 + 2 zeta wn s + wn^2)`` (underdamped) and its slope at times ``t``."""
     wd = math.sqrt(1 - zeta ** 2)
     s = wn * t
     y = 1 - np.exp(-zeta * s) * (np.cos(wd * s) + zeta / wd * np.sin(wd * s))
     dy = wn * np.exp(-zeta * s) * np.sin(wd * s) / wd
-    return step_metrics(t, y, dy, r0=1.0)
+    return y, dy
+
+
+def second_order(zeta: float, wn: float, horizon: float, n: int = 100_001) -> dict:
+    """SPEC metrics of the second-order unit step, on a fine grid with exact slopes."""
+    t = np.linspace(0.0, horizon, n)
+    return step_metrics(t, *second_order_step(zeta, wn, t), r0=1.0)
 
 
 def first_order(tau: float, horizon: float, n: int = 100_001) -> dict:

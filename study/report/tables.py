@@ -87,11 +87,10 @@ def gain_log_distance(df: pd.DataFrame, paper_gains) -> pd.DataFrame:
     out = pd.DataFrame(index=df.index)
     for g, gp in zip(GENES, paper_gains):
         out[f"log10_{g}_ratio"] = np.log10(df[g] / gp)
-    rms = []
-    for i, v in zip(df.index, df["variant"]):
+    out["gain_distance_log10"] = np.nan
+    for v, idx in df.groupby("variant").groups.items():
         cols = [f"log10_{g}_ratio" for g in ACTIVE_GENES[v]]
-        rms.append(float(np.sqrt(np.mean(out.loc[i, cols].to_numpy(float) ** 2))))
-    out["gain_distance_log10"] = rms
+        out.loc[idx, "gain_distance_log10"] = np.sqrt((out.loc[idx, cols] ** 2).mean(axis=1))
     return out
 
 
@@ -101,8 +100,11 @@ def ga_runs_table(runs: pd.DataFrame, model: Model) -> pd.DataFrame:
     return pd.concat([df, gain_log_distance(df, model.published_gains)], axis=1)
 
 
-def ga_distribution_table(runs: pd.DataFrame, paper: pd.DataFrame, best: pd.DataFrame, model: Model) -> pd.DataFrame:
+def ga_distribution_table(ga_runs: pd.DataFrame, paper: pd.DataFrame, best: pd.DataFrame,
+                          model: Model) -> pd.DataFrame:
     """Per campaign, variant and GA reading: the distribution of the seeds' best ITAE.
+
+    ``ga_runs`` is :func:`ga_runs_table`'s (runs with their gain distances).
 
     Columns: ``campaign, variant, ga, runs``; ``itae_median, itae_ci_low,
     itae_ci_high`` (bootstrap 95 % CI of the median), ``itae_q25, itae_q75,
@@ -116,14 +118,14 @@ def ga_distribution_table(runs: pd.DataFrame, paper: pd.DataFrame, best: pd.Data
     """
     pub = published(model)
     ref = paper[(paper.backlash_model == "physical") & (paper.play == "total") & (paper.horizon_s == model.horizon)]
-    ref = ref.set_index("variant")
-    dist = gain_log_distance(runs, model.published_gains)["gain_distance_log10"]
+    ref = ref.set_index("variant")["itae"]
+    bk_itae = best.set_index("variant")["itae"]
     rows = []
-    for (camp, v, ga), g in runs.groupby(["campaign", "variant", "ga"], sort=False):
+    for (camp, v, ga), g in ga_runs.groupby(["campaign", "variant", "ga"], sort=False):
         itae = g["itae"].to_numpy(float)
         lo, hi = bootstrap_median_ci(itae)
-        pg = float(ref.loc[v, "itae"]) if v in ref.index else math.nan
-        bk = float(best.set_index("variant").loc[v, "itae"]) if v in set(best["variant"]) else math.nan
+        pg = float(ref.get(v, math.nan))
+        bk = float(bk_itae.get(v, math.nan))
         med = float(np.nanmedian(itae))
         rows.append({
             "campaign": camp, "variant": v, "ga": ga, "runs": len(g),
@@ -139,7 +141,7 @@ def ga_distribution_table(runs: pd.DataFrame, paper: pd.DataFrame, best: pd.Data
             "paper_gains_itae": pg,
             "share_below_paper_gains": float(np.mean(itae < pg)) if np.isfinite(pg) else math.nan,
             "best_known_itae": bk, "median_gap_pct": 100 * (med / bk - 1),
-            "median_gain_distance_log10": float(dist.loc[g.index].median()),
+            "median_gain_distance_log10": float(g["gain_distance_log10"].median()),
             "n_simulations_median": float(g["n_simulations"].median()),
             "wall_s_median": float(g["wall_s"].median()),
         })
@@ -420,10 +422,11 @@ def build_tables(model: Model, results: Path, tables: Path) -> dict[str, pd.Data
     hist = pd.concat([camp["ga-haupt"][1], camp["ga-matlab"][1]], ignore_index=True)
     everything = pd.concat([c[0] for c in camp.values()], ignore_index=True)
     best = best_known_table(everything)
+    ga_runs = ga_runs_table(ga, model)
     out = {
         "closest_reading": closest_reading_table(paper),
-        "ga_runs": ga_runs_table(ga, model),
-        "ga_distribution": ga_distribution_table(ga, paper, best, model),
+        "ga_runs": ga_runs,
+        "ga_distribution": ga_distribution_table(ga_runs, paper, best, model),
         "convergence": convergence_table(hist, ga),
         "bounds": bounds_table(camp["ga-haupt"][0], {"tight": camp["bounds-tight"][::2],
                                                      "wide": camp["bounds-wide"][::2]}, model),
