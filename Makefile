@@ -13,12 +13,36 @@ export MPLBACKEND := Agg
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_.-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/^([^:]+):.*## (.*)/  \1\t\2/' | expand -t 18
 
+# The set-up installs requirements.lock with uv (same pins as pip, several times faster, a warm cache under
+# ~/.cache/uv); pip is the fallback if uv cannot be had or fails. UV is a uv binary (e.g. `make setup UV=uv`);
+# by default uv $(UV_VERSION) is fetched once from the package index into .cache/. uv does not read pip's
+# configuration, so it gets pip's effective index settings (config files and PIP_* variables, read by pip's
+# own option parser): the first line printed is pip's cert file, the others uv's arguments, one a line.
+UV_VERSION := 0.13.15
+UV_DIR := .cache/uv-$(UV_VERSION)
+UV ?= $(UV_DIR)/bin/uv
+define PIP_INDEX_TO_UV
+from pip._internal.commands import create_command
+o, _ = create_command("install").parse_args([])
+args = ["--index-strategy", "unsafe-best-match", "--index-url", o.index_url] + ["--no-index"] * bool(o.no_index)
+args += [a for u in o.extra_index_urls for a in ("--extra-index-url", u)] + [a for u in o.find_links for a in ("--find-links", u)]
+args += [a for c in o.constraints for a in ("--constraints", c)]
+print("\n".join([o.cert or ""] + args))
+endef
+export PIP_INDEX_TO_UV
+PIP_INSTALL = $(VENV)/bin/pip install --quiet --disable-pip-version-check
+UV_INSTALL = env $${cert:+SSL_CERT_FILE="$$cert"} $(UV) pip install --quiet --python $(PY) "$${uvargs[@]}"
+
 # the set-up is timed like the report's stages (it is the first stage of `make report` on a fresh machine)
 $(STAMP): requirements.lock pyproject.toml
 	@start=$$(date +%s.%N); \
 	$(PYTHON) -m venv $(VENV) \
-	&& $(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.lock \
-	&& $(VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps -e . \
+	&& if { command -v $(UV) || $(PIP_INSTALL) --target $(UV_DIR) uv==$(UV_VERSION); } >/dev/null 2>&1 \
+		&& uvconf=$$($(PY) -c "$$PIP_INDEX_TO_UV") && mapfile -t uvargs <<< "$$uvconf" \
+		&& cert=$${uvargs[0]} && uvargs=("$${uvargs[@]:1}") \
+		&& $(UV_INSTALL) -r requirements.lock && $(UV_INSTALL) --no-deps -e .; then :; \
+	else echo "[setup] uv unavailable or failed; installing with pip" \
+		&& $(PIP_INSTALL) -r requirements.lock && $(PIP_INSTALL) --no-deps -e .; fi \
 	&& touch $@; rc=$$?; mkdir -p $(dir $(TIMES)); \
 	awk -v s=$$start -v e=$$(date +%s.%N) -v id=$(REPORT_RUN_ID) -v rc=$$rc -v t=$$(date -u +%Y-%m-%dT%H:%M:%SZ) \
 		'BEGIN { printf "%s\tsetup\t%.2f\t%d\t%s\n", id, e - s, rc, t }' >> $(TIMES); \
@@ -108,7 +132,7 @@ clean-report: ## remove report/ and the tables and figures (keeps the expensive 
 
 lock: ## re-pin requirements.lock from pyproject.toml (needs the network)
 	rm -rf /tmp/backlash-lock && $(PYTHON) -m venv /tmp/backlash-lock
-	/tmp/backlash-lock/bin/pip install --quiet -e '.[dev]' dask[distributed] cma pymoo nbclient ipykernel jupyter tqdm
+	/tmp/backlash-lock/bin/pip install --quiet -e '.[all,dev]' jupyter
 	/tmp/backlash-lock/bin/pip freeze --exclude-editable | grep -v '^backlash-study' > requirements.lock
 
 clean: ## remove the virtualenv and caches

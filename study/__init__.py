@@ -6,7 +6,9 @@ The pipeline, one module per stage::
     model_spec  (models/*.toml -> Model)
     plant       (CasADi symbolic hybrid closed loop)
     discretise  (exact per-mode maps)      linear (python-control)
-    engine      (numba kernels)            casadi_engine (cross-check)
+    scenario    (what is simulated: variant, backlash reading, horizon, r0)
+    kernel      (numba, SIMD lanes)        accumulator (SPEC metrics, every engine)
+    engine      (exact, casadi by name)    casadi_engine (cross-check)
     simulation  (simulate / evaluate -> Response / DataFrame)
     objective, ga, optimizers, campaign    (tuning, seeded and resumable)
     report      (paper_gains, tables, figures, document: `make report`)
@@ -15,7 +17,9 @@ The pipeline, one module per stage::
 
 from .errors import StudyError
 from .model_spec import Model, PlantParams, load_model
-from .simulation import Response, alpha_rad, evaluate, simulate
+from .scenario import Scenario, alpha_rad
+from .simulation import Response, evaluate, simulate
 
-__all__ = ["Model", "PlantParams", "Response", "StudyError", "alpha_rad", "evaluate", "load_model", "simulate"]
+__all__ = ["Model", "PlantParams", "Response", "Scenario", "StudyError", "alpha_rad", "evaluate", "load_model",
+           "simulate"]
 __version__ = "0.1.0"

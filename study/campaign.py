@@ -22,6 +22,7 @@ cluster (``scheduler``); the results are the same bit for bit.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import platform
 import subprocess
@@ -39,9 +40,9 @@ from .atomic import atomic_write, atomic_write_text
 from .errors import StudyError
 from .ga import READINGS, GASettings
 from .model_spec import load_model
-from .objective import GENES, CachedObjective, Problem
+from .objective import GENES, CachedObjective, Objective
 from .optimizers import OPTIMIZERS, run_optimizer
-from .plant import check_backlash_model, check_variant
+from .scenario import Scenario
 
 RESULT_COLUMNS = (
     "variant", "backlash_model", "backlash_deg", "play", "ga", "optimizer", "seed",
@@ -106,6 +107,11 @@ def parse_seeds(text: str) -> list[int]:
     return sorted(set(out))
 
 
+# what computes a run: model file -> plant -> maps -> kernel -> metrics -> objective -> optimiser -> row
+NUMERICAL_MODULES = ("model_spec", "scenario", "plant", "discretise", "kernel", "accumulator", "engine", "linear",
+                     "metrics", "simulation", "objective", "ga", "optimizers", "campaign")
+
+
 def code_version() -> str:
     root = Path(__file__).resolve().parent.parent
     try:
@@ -117,9 +123,15 @@ def code_version() -> str:
 
 
 def _code_hash() -> str:
-    """Hash of the package's source: a changed engine or optimiser invalidates old runs."""
+    """Hash of the modules that compute a run's result: a changed engine or optimiser invalidates old runs.
+
+    Help texts (cli), plotting, file handling and the report are left out, so editing them keeps every
+    stored run (:data:`NUMERICAL_MODULES`).
+    """
     h = hashlib.sha256()
-    for p in sorted((Path(__file__).resolve().parent).glob("*.py")):
+    here = Path(__file__).resolve().parent
+    for name in NUMERICAL_MODULES:
+        p = here / f"{name}.py"
         h.update(p.name.encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
@@ -141,15 +153,16 @@ def _atomic_frame(df: pd.DataFrame, path: Path, kind: str) -> None:
 def execute_run(spec: RunSpec, settings: GASettings) -> dict:
     """Run one task: pure in its arguments, so any worker gives the same result."""
     model = load_model(spec.model_path)
-    problem = Problem.from_model(model, variant=spec.variant, backlash_model=spec.backlash_model,
-                                 backlash_deg=spec.backlash_deg, play=spec.play, horizon=spec.horizon)
+    scenario = Scenario.from_model(model, variant=spec.variant, backlash_model=spec.backlash_model,
+                                   backlash_deg=spec.backlash_deg, play=spec.play, horizon=spec.horizon)
+    objective = Objective.from_model(model)
     s = GASettings(**{**asdict(settings), "reading": spec.ga})
-    res = run_optimizer(spec.optimizer, CachedObjective(problem), s, spec.seed, spec.budget)
+    res = run_optimizer(spec.optimizer, CachedObjective(model, scenario, objective), s, spec.seed, spec.budget)
     row = {
         "variant": spec.variant, "backlash_model": spec.backlash_model, "backlash_deg": spec.backlash_deg,
         "play": spec.play, "ga": spec.ga, "optimizer": spec.optimizer, "seed": spec.seed,
         **dict(zip(GENES, map(float, res.gains))), "objective": res.objective,
-        "feasible": bool(res.objective < problem.penalty_infeasible),
+        "feasible": bool(objective.feasible(res.objective)),
         **{k: res.metrics[k] for k in ("itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s",
                                        "settling_time_s", "steady_state_error", "peak_time_s", "stable",
                                        "settled", "n_switches")},
@@ -205,10 +218,8 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
         On bad settings, before anything is written.
     """
     model = load_model(model_path)
-    for v in variants:
-        check_variant(v)
-    for b in backlash_models:
-        check_backlash_model(b)
+    for v, b, d, p in itertools.product(variants, backlash_models, backlash_degs, plays):
+        Scenario.from_model(model, variant=v, backlash_model=b, backlash_deg=d, play=p, horizon=horizon)
     for g in gas:
         if g not in READINGS:
             raise StudyError(f"unknown GA reading {g!r}; use one of {', '.join(READINGS)}")

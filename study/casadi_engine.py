@@ -1,100 +1,34 @@
 """Cross-check engine: CasADi's own integrator with zero-crossing events, delay by Pade.
 
-:func:`simulate_casadi` simulates the same closed loop as :func:`study.simulate`
-by an independent route, to cross-check the exact engine:
+``engine="casadi"`` simulates the loop of :func:`study.plant.symbolic_loop` by an
+independent route, to cross-check the exact engine:
 
-* the dynamics come only from :func:`study.plant.symbolic_loop` (the symbolic
-  hybrid model): ``f[mode]``, ``Ts[mode]``, the guards and the delayed signals
-  ``a``, ``b``; nothing is copied by hand. Plant parameters, gains, ``r0`` and
-  the start time of a call enter as the integrator's parameter vector ``p``, so
-  one built integrator serves every gain set and plant;
-* the transport delay of ``U = (a, b)`` is a Pade approximant of order
-  ``pade_order`` each (``control.pade`` + ``control.tf2ss`` for ``Td = 1``,
-  brought to a balanced realisation and scaled by ``1/Td``), appended as extra
-  states: ``U = Cp zp + Dp [a, b]``. Pade is the one modelling difference from
-  the exact engine (which keeps the delay exact);
-* the integrator is ``casadi.integrator(..., "erk", ...)`` (adaptive RK 5(4),
-  dense output), with the mode switches as CasADi events: the DAE's ``zero``
-  output holds one indicator per guard, ``eps - g(x)`` while its mode is active and
-  ``1`` otherwise, and a ``transition`` function sets the new mode (a state
-  with zero derivative), applies the reset of ``theta_b`` and stores the event
-  time, the guard's index, a counter and the pre-event state in "memo" states,
-  from which the switch times and states are read back exactly;
-* divergence is an event too: indicators ``bound - |wm|`` and ``bound - |wl|``
-  (``bound = numerics.divergence_bound * r0``) whose transition freezes the
-  state (a ``frozen`` state multiplies the right-hand side by 0), so a fast
-  divergence cannot run into inf; the run stops at the first output time after
-  it, which is where the exact engine stops (the run is split in calls of
-  ``_CHUNK`` output intervals; the loop is autonomous, so the same integrator
-  restarts from the last output);
-* the metrics of SPEC section 7 come from :func:`study.engine.accumulate` on
-  the cubic Hermite curve of ``wl`` through every output time and switch,
-  with the exact slope ``dwl/dt`` of the mode's dynamics at both ends (left
-  and right slopes at a switch), as the exact engine does. With
-  ``quadratures=True`` the integrator also integrates ``t|e_l|``, ``|e_l|``,
-  ``e_l^2``, ``t e_l^2`` (``params["quad_metrics"]``), a check of that
-  Hermite construction.
+* the dynamics, guards and delayed signals come only from the symbolic model;
+  plant parameters, gains, ``r0`` and a call's start time are the integrator's
+  parameters, so one built integrator serves every gain set and plant;
+* the delay of ``U = (a, b)`` is a balanced Pade realisation of order
+  ``pade_order`` (the one modelling difference from the exact engine);
+* ``casadi.integrator(..., "erk")`` (adaptive RK 5(4)) with the mode switches as
+  CasADi events: an indicator ``eps - g(x)`` per guard of the active mode, and a
+  ``transition`` that sets the mode, resets ``theta_b`` and records the event in
+  "memo" states; an output interval holding several switches is integrated
+  again on a finer grid; divergence is an event that freezes the state;
+* the metrics come from :func:`study.accumulator.accumulate` on the Hermite
+  curve of ``wl`` through every output time and switch, as in the exact engine.
 
-What CasADi 3.8.2's event support does (measured here; the first three points
-and the cvodes failure are pinned by toy problems in ``tests/test_casadi_engine.py``):
-
-* ``erk`` (and ``rosenbrock``) run DAEs with ``zero`` + ``transition``; an
-  event fires only when an indicator goes from positive to non-positive
-  (``sin t`` on [0, 30] gives 5 events, at pi, 3 pi, ..., not 9). An indicator
-  that starts at 0 (or below) and goes negative never fires; one at 1e-300
-  does. The guards of study.plant fire on ``g`` crossing zero upwards, so the
-  indicator is ``eps - g`` (``_EPS_GUARD`` = 1e-12): after a switch the new
-  mode's guards start at ``g = 0``, and without the offset a graze that turns
-  straight back out of the new mode would never fire (with ``alpha = 0`` the
-  physical model then stayed in the play: ITAE 3.96 instead of 0.0718). A play
-  below ``_ALPHA_MIN`` is integrated as ``none`` (the models coincide);
-* ``max_events`` defaults to 20 per call; exceeding it raises
-  ``IVP_TOO_MANY_EVENTS`` (an error, not a silent stop). Here it is set to
-  ``numerics.max_switches_per_step`` times the call's number of output
-  intervals; more than that in one call is reported as chattering
-  (:class:`study.errors.StudyError`: use the exact engine);
-* the transition's ``index`` input is the 0-based index of the indicator
-  that fired; quadratures run on through events; event times are located to
-  about 1e-10 s (relative to the oracle: switch times within 1e-9 s);
-  ``event_tol`` 1e-14 changed nothing measurable;
-* an excursion that crosses and returns within one step is missed: the sign is
-  tested at step ends only (a toy dip of 1e-4 below zero inside one step was
-  not seen). Here the steps average 0.8 ms (about 6400 in 5 s at reltol 1e-9),
-  so a contact shorter than that could be missed; the active guards are checked
-  at every output time (``params["max_guard_violation"]``; above 1e-9 a
-  ``RuntimeWarning`` says a switch was missed), and
-  on 20 gain sets within +-30 % of Table 3 (3 to 204 switches) the switch
-  counts equal the exact engine's;
-* ``cvodes`` fails with events (``CV_ILL_INPUT``, "tout too far back");
-  ``idas``, ``rk`` and ``collocation`` run but report no events (no
-  ``n_events`` in ``stats()``): they ignore them. ``rosenbrock`` locates
-  events; not pursued (explicit erk is accurate and the loop is only mildly
-  stiff: the physical model's in-play time constant c/k is 0.3 ms).
-
-Events were workable, so there is no mode-by-mode fallback. When two or more
-switches fall in one output interval, the memo states hold only the last one;
-that interval is integrated again from its start on a sub-grid of ``_SUB``
-points (recursively, at most ``_MAX_DEPTH`` levels) to read every switch.
-
-Accuracy (pi, Table 3 gains, 5 s): ITAE within 1e-11 to 2e-11 of the solve_ivp
-oracle of ``tests/oracle.py`` (exact delay) for none / deadzone / physical; Pade
-3 -> 5 changes ITAE by 7e-9 to 2.4e-8, 5 -> 7 by about 1e-12. Pointwise the Pade
-realisation differs from the exact delay during the first two delays: its direct
-feedthrough (``Dp = -1`` for odd orders) makes ``q`` and ``Tm`` move before
-``t = Td`` (up to 2.5 N m in ``q``, 2e-3 rad/s in ``wm`` for Pade(5)); after
-``t = 0.02 s`` ``wl`` agrees with the exact engine to better than 1e-8 rad/s.
-
-For variants with a derivative path (kd != 0) the feedthrough also passes the
-large signal ``b = (kd/Tc) w`` straight to ``Tm``: the series variant with
-Table 3's gains diverges at 2 ms with Pade(5) against 16.5 ms with the exact
-delay (both diverge; its Pade closed loop has a pole at +4080 rad/s).
-
-Cost: the integrator's per-step overhead dominates (about 6 us per right-hand
-side call whether the DAE is interpreted or jit-compiled, measured), about
-40 us a step on this shared 2-core machine: 0.24-0.27 s a simulation of 5 s
-(about 6400 steps; median of 5, load about 1.4), some 25x the exact engine's
-9-12 ms, plus 0.7 s to build the integrator on first use. It is a cross-check,
-not a tool for an optimiser's population.
+CasADi 3.8.2's event support, as measured (the first points are pinned by toy
+problems in ``tests/test_casadi_engine.py``): events fire only on a positive to
+non-positive crossing (hence ``eps - g``, ``_EPS_GUARD``); ``max_events``
+defaults to 20 a call (set here from the chatter cap); ``cvodes`` fails with
+events and ``idas``, ``rk``, ``collocation`` ignore them; an excursion that
+crosses and returns within one integrator step is missed, so the active guards
+are checked at every output time (``max_guard_violation``, a warning above
+1e-9). Accuracy (pi, Table 3's gains, 5 s): ITAE within about 2e-11 of the
+solve_ivp oracle for every backlash model; Pade(5) of the 6 ms delay moves ITAE
+by about 1e-12. With a derivative path the Pade feedthrough passes ``b`` straight
+to ``Tm``: the series variant diverges at 2 ms against 16.5 ms with the exact
+delay. Cost: about 40 us an integrator step, a quarter of a second a 5 s
+simulation: a cross-check, not an optimiser's engine.
 """
 
 from __future__ import annotations
@@ -110,14 +44,12 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
-from . import engine
+from . import accumulator as ac
+from .engine import Trace
 from .errors import StudyError
-from .linear import loop_matrix
-from .model_spec import Model, load_model
-from .plant import GAIN_NAMES, N_STATES, PARAM_NAMES, STATE_NAMES, param_vector, symbolic_loop
-from .simulation import Response, _finalise, _scenario, check_gains
+from .plant import N_STATES, PARAM_NAMES, param_vector, symbolic_loop
 
-__all__ = ["simulate_casadi", "pade_realisation", "PLUGIN"]
+__all__ = ["CasadiEngine", "simulate_casadi", "pade_realisation", "PLUGIN"]
 
 PLUGIN = "erk"
 _CHUNK = 1000  # output intervals per integrator call
@@ -193,7 +125,6 @@ class _Built:
     transition: ca.Function  # (index, t, X, z, P, u) -> (X+, z+)
     signals: ca.Function  # (X, P) -> (Ts, Tm, u, dwl/dt) of the mode in X
     guard_max: ca.Function  # (X, P) -> max over the active mode's guards of g (-inf: none)
-    n_guards: int
 
 
 def _select(mode, values: dict):
@@ -281,7 +212,7 @@ def _build(backlash_model: str, variant: str, pade_order: int, quadratures: bool
     # outputs: Ts of the mode, Tm = q + Ub, u = a + b + Tc db/dt (= y + kd dw/dt), dwl/dt of the mode
     dbdt = ca.mtimes(ca.jacobian(b, x), fx[:N_STATES])
     signals = ca.Function("signals", [X, P], [_select(mode, Ts), x[5] + Ub, a + b + Tc * dbdt, fx[1]])
-    return _Built(lay, dae, transition, signals, guard_max, ng)
+    return _Built(lay, dae, transition, signals, guard_max)
 
 
 @lru_cache(maxsize=64)
@@ -315,12 +246,12 @@ def _call(F, X0, P):
 def _accumulate_all(acc, t, y, dyL, dyR, r0):
     """Hermite pieces between consecutive nodes: right slope at a piece's start, left at its end.
 
-    A Python loop over the jitted :func:`study.engine.accumulate` (about 2 us a piece): a
-    numba-cached wrapper here would not see later edits of engine.py (numba's cache tracks
+    A Python loop over the jitted :func:`study.accumulator.accumulate` (about 2 us a piece): a
+    numba-cached wrapper here would not see later edits of accumulator.py (numba's cache tracks
     only the wrapper's own file).
     """
     t, y, dyL, dyR = (np.asarray(v, dtype=float).tolist() for v in (t, y, dyL, dyR))
-    f = engine.accumulate
+    f = ac.accumulate
     for i in range(len(t) - 1):
         f(acc, t[i], t[i + 1], y[i], y[i + 1], dyR[i], dyL[i + 1], r0)
 
@@ -385,49 +316,7 @@ class _Run:
         return out
 
 
-def simulate_casadi(
-    model: Model | str | None = None, variant: str = "pi", gains=None, backlash_model: str | None = None,
-    backlash_deg: float | None = None, horizon: float | None = None, r0: float | None = None,
-    play: str = "total", pade_order: int = 5, output_dt: float = 5e-4, *,
-    reltol: float = 1e-9, abstol: float = 1e-11, quadratures: bool = False,
-) -> Response:
-    """Simulate one gain set with CasADi's ``erk`` integrator, events and a Pade delay.
-
-    Parameters as :func:`study.simulate`, and
-
-    pade_order : int
-        Order of the Pade approximant of each delayed signal (default 5).
-    output_dt : float
-        Output grid, s (default 0.5 ms, the exact engine's step); every switch
-        time is added to it.
-    reltol, abstol : float
-        The integrator's tolerances (default 1e-9, 1e-11: ITAE within about
-        2e-11 of the solve_ivp oracle of ``tests/oracle.py`` for pi + Table 3;
-        1e-8 gave 3e-11 with 25 % fewer steps, 1e-10 2e-11 with 45 % more).
-    quadratures : bool
-        Also integrate ``t|e_l|, |e_l|, e_l^2, t e_l^2`` with the ODE
-        (``params["quad_metrics"]``), a check of the Hermite metrics: ISE and
-        ITSE agree to about 1e-10; the kinks of ``|e_l|`` inside steps leave the
-        quadratures of ITAE and IAE about 3e-8 off (the Hermite values are
-        the accurate ones: 2e-11 from the oracle).
-
-    Returns
-    -------
-    Response
-        ``params["engine"] == "casadi"``; ``params`` also holds ``pade_order``,
-        ``integrator``, the tolerances, ``n_steps``, ``n_events`` (switches
-        and the divergence event), ``dynamics`` (the backlash model
-        integrated: ``none`` when the play is 0), ``max_guard_violation`` (max
-        over the output times of the active mode's guards ``g``; above 1e-9 a
-        ``RuntimeWarning`` says a switch was missed), ``refined_intervals``,
-        ``unresolved_switches`` and ``wall_time_s``.
-    """
-    t_wall = time.perf_counter()
-    model = model if isinstance(model, Model) else load_model(model)
-    G = check_gains(model.published_gains if gains is None else gains)
-    if G.shape[0] != 1:
-        raise StudyError("simulate_casadi takes one gain set")
-    sc = _scenario(model, variant, backlash_model, backlash_deg, horizon, r0, play)
+def _check_options(pade_order, output_dt, reltol, abstol):
     if isinstance(pade_order, bool) or not isinstance(pade_order, (int, np.integer)) or pade_order < 1:
         raise StudyError(f"pade_order must be an integer >= 1, got {pade_order!r}")
     try:
@@ -439,13 +328,73 @@ def simulate_casadi(
     for name, v in (("reltol", reltol), ("abstol", abstol)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise StudyError(f"{name} must be a finite number > 0, got {v!r}")
+    return dt
+
+
+class CasadiEngine:
+    """The cross-check engine behind ``engine="casadi"`` (see the module docstring)."""
+
+    name = "casadi"
+
+    @staticmethod
+    def run_many(model, scenario, G):
+        """One integration per gain set (no batching: the integrator's overhead is per call)."""
+        traces = [CasadiEngine.run_one(model, scenario, g, trajectory=False) for g in G]
+        return (np.array([t.acc for t in traces]), np.array([t.flags for t in traces], np.int64),
+                np.array([t.n_switches for t in traces], np.int64))
+
+    @staticmethod
+    def run_one(model, scenario, gains, trajectory: bool = True, pade_order: int = 5, output_dt: float = 5e-4, *,
+                reltol: float = 1e-9, abstol: float = 1e-11, quadratures: bool = False) -> Trace:
+        """One gain set; the options are those of :func:`simulate_casadi`."""
+        return _run(model, scenario, np.asarray(gains, float), pade_order, output_dt, reltol, abstol, quadratures,
+                    trajectory)
+
+
+def simulate_casadi(model=None, variant=None, gains=None, backlash_model=None, backlash_deg=None, horizon=None,
+                    r0=None, play=None, pade_order: int = 5, output_dt: float = 5e-4, *, reltol: float = 1e-9,
+                    abstol: float = 1e-11, quadratures: bool = False, scenario=None):
+    """:func:`study.simulate` with ``engine="casadi"``.
+
+    Parameters as :func:`study.simulate`, and
+
+    pade_order : int
+        Order of the Pade approximant of each delayed signal (default 5).
+    output_dt : float
+        Output grid, s (default 0.5 ms); every switch time is added to it.
+    reltol, abstol : float
+        The integrator's tolerances (default 1e-9, 1e-11: ITAE within about
+        2e-11 of the solve_ivp oracle for pi + Table 3).
+    quadratures : bool
+        Also integrate ``t|e_l|, |e_l|, e_l^2, t e_l^2`` with the ODE
+        (``params["quad_metrics"]``), a check of the Hermite metrics.
+
+    Returns
+    -------
+    Response
+        ``params["engine"] == "casadi"``; ``params`` also holds ``pade_order``,
+        ``integrator``, the tolerances, ``n_steps``, ``n_events``, ``dynamics``,
+        ``max_guard_violation``, ``refined_intervals``, ``unresolved_switches``
+        and ``wall_time_s``.
+    """
+    from .simulation import simulate
+
+    return simulate(model, variant, gains, backlash_model, backlash_deg, horizon, r0, play, scenario=scenario,
+                    engine="casadi", pade_order=pade_order, output_dt=output_dt, reltol=reltol, abstol=abstol,
+                    quadratures=quadratures)
+
+
+def _run(model, sc, g, pade_order, output_dt, reltol, abstol, quadratures, trajectory) -> Trace:
+    t_wall = time.perf_counter()
+    dt = _check_options(pade_order, output_dt, reltol, abstol)
+    variant = sc.variant
 
     # with no play the backlash models are the rigid contact of `none` (their two contact surfaces
     # coincide, which an event on eps - g cannot separate): integrate that
     dynamics = "none" if sc.alpha < _ALPHA_MIN else sc.backlash_model
     key = (dynamics, variant, int(pade_order), bool(quadratures))
     bound = model.numerics.divergence_bound * sc.r0
-    Pbase = np.concatenate([param_vector(model.plant, sc.alpha), G[0], [sc.r0, 0.0, bound]])
+    Pbase = np.concatenate([param_vector(model.plant, sc.alpha), g, [sc.r0, 0.0, bound]])
     run = _Run(key, Pbase, dt, float(reltol), float(abstol), int(model.numerics.max_switches_per_step))
     B, lay = run.B, run.lay
     T = sc.horizon
@@ -472,7 +421,7 @@ def simulate_casadi(
         if bad.size:  # diverged: stop at the first output time at (frozen) or beyond the bound
             j = int(bad[0])
             Xc, Xn = Xc[:, : j + 1], Xn[:, : j + 1]
-            flags |= engine.DIVERGED
+            flags |= ac.DIVERGED
             t_div = float(tgrid[k0 + j + 1])
             k1 = k0 + j + 1
         chunks_np.append(Xn)
@@ -481,7 +430,7 @@ def simulate_casadi(
         if quadratures and Qc.numel():
             quad += np.array(Qc)[:, -1]
         k0 = k1
-        if flags & engine.DIVERGED:
+        if flags & ac.DIVERGED:
             break
     Xg = np.hstack(chunks_np)  # (nx, K + 1) at tgrid[: K + 1]
     K = Xg.shape[1] - 1
@@ -520,18 +469,17 @@ def simulate_casadi(
     sw_m = np.array(sw_m, dtype=np.int64)[swo]
 
     # SPEC section 7 metrics on the Hermite curve of wl through every node
-    acc = np.zeros(engine.N_ACC)
-    engine.acc_init(acc)
-    acc[engine.I_WMAX] = 0.0
-    acc[engine.I_TPEAK] = 0.0
+    acc = np.zeros(ac.N_ACC)
+    ac.acc_init(acc)
+    acc[ac.I_WMAX] = 0.0
+    acc[ac.I_TPEAK] = 0.0
     wl = np.ascontiguousarray(X_out[1])
     _accumulate_all(acc, t_out, wl, dL, dR, sc.r0)
-    acc[engine.I_EEND] = sc.r0 - wl[-1]
-    acc[engine.I_TEND] = t_out[-1]
-    if flags & engine.DIVERGED:
-        acc[engine.I_TDIV] = t_div
+    acc[ac.I_EEND] = sc.r0 - wl[-1]
+    if flags & ac.DIVERGED:
+        acc[ac.I_TDIV] = t_div
     if run.unresolved:
-        flags |= engine.CHATTER
+        flags |= ac.CHATTER
     nsw = len(sw_t) + run.unresolved
 
     gm = np.concatenate(gmax_chunks) if gmax_chunks else np.zeros(0)
@@ -543,24 +491,15 @@ def simulate_casadi(
             "missed, e.g. a graze inside one step); trust the exact engine (study.simulate) here",
             RuntimeWarning, stacklevel=2,
         )
-    stable_lin = bool(np.max(np.linalg.eigvals(loop_matrix(model.plant, variant, G[0])).real) < 0)
-    metrics = _finalise(acc, flags, nsw, sc, stable_lin)
-    params = {
-        "model": model.name, "model_path": model.path, "variant": variant,
-        "backlash_model": sc.backlash_model, "backlash_deg": sc.backlash_deg, "play": play,
-        "alpha_rad": sc.alpha, "horizon_s": sc.horizon, "r0": sc.r0,
-        "gains": dict(zip(GAIN_NAMES, map(float, G[0]))), "engine": "casadi", "pade_order": int(pade_order),
-        "integrator": PLUGIN, "reltol": float(reltol), "abstol": float(abstol), "output_dt_s": dt,
-        "plant": model.plant.as_dict(), "n_steps": run.n_steps, "n_events": run.n_events,
+    extra = {
+        "pade_order": int(pade_order), "integrator": PLUGIN, "reltol": float(reltol), "abstol": float(abstol),
+        "output_dt_s": dt, "n_steps": run.n_steps, "n_events": run.n_events,
         "quad_metrics": (dict(zip(("itae", "iae", "ise", "itse"), map(float, quad)))
-                         if quadratures and not flags & engine.DIVERGED else None),
+                         if quadratures and not flags & ac.DIVERGED else None),
         "dynamics": dynamics, "max_guard_violation": gviol,
         "refined_intervals": run.refined, "unresolved_switches": run.unresolved,
         "wall_time_s": time.perf_counter() - t_wall,
     }
-    sig = {name: X_out[i].copy() for i, name in enumerate(STATE_NAMES)}
-    return Response(
-        t=t_out, Ts=S_out[0].copy(), Tm=S_out[1].copy(), u=S_out[2].copy(),
-        mode=np.rint(X_out[lay.mode]).astype(np.int64), switch_times=sw_t, switch_modes=sw_m,
-        metrics=metrics, params=params, **sig,
-    )
+    signals = {"t": t_out, "x": X_out[:N_STATES].T.copy(), "mode": np.rint(X_out[lay.mode]).astype(np.int64),
+               "Ts": S_out[0].copy(), "Tm": S_out[1].copy(), "u": S_out[2].copy()} if trajectory else {}
+    return Trace(acc, flags, nsw, signals, sw_t, sw_m, extra)

@@ -15,7 +15,7 @@ from pathlib import Path
 from .atomic import atomic_write
 from .errors import StudyError
 from .model_spec import BACKLASH_MODELS
-from .plant import VARIANTS
+from .scenario import VARIANTS
 
 PROG = "backlash-study"
 
@@ -118,30 +118,20 @@ def _add_optimiser(p) -> None:
 def cmd_tune(args) -> int:
     from .ga import GASettings
     from .model_spec import load_model
-    from .objective import CachedObjective, Problem
+    from .objective import CachedObjective
     from .optimizers import run_optimizer
-    from .simulation import _check_number
 
     model = load_model(args.model)
     settings = GASettings.from_model(model, reading=args.ga, population=args.population,
                                      generations=args.generations, mutation_rate=args.mutation_rate,
                                      lower=args.lower, upper=args.upper)
-    for name in ("horizon", "backlash_deg"):
-        if getattr(args, name) is not None:
-            _check_number(name, getattr(args, name), positive=(name == "horizon"))
-    problem = Problem.from_model(model, variant=args.variant, backlash_model=args.backlash_model,
-                                 backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0)
-    from .plant import check_backlash_model, check_variant
-
-    check_variant(problem.variant)
-    check_backlash_model(problem.backlash_model)
+    sc = _scenario(args, model)
     budget = int(model.ga.get("budget", 4000) if args.budget is None else args.budget)
     if budget < 1:
         raise StudyError(f"--budget must be >= 1, got {budget}")
-    res = run_optimizer(args.optimizer, CachedObjective(problem), settings, args.seed, budget)
+    res = run_optimizer(args.optimizer, CachedObjective(model, sc), settings, args.seed, budget)
     d = {
-        "variant": problem.variant, "backlash_model": problem.backlash_model, "backlash_deg": problem.backlash_deg,
-        "play": problem.play, "horizon_s": problem.horizon, "r0": problem.r0, "ga": settings.reading,
+        **sc.as_dict(), "ga": settings.reading,
         "optimizer": args.optimizer, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, res.gains))),
         **{k: (None if isinstance(v, float) and v != v else v) for k, v in res.metrics.items()},
         "objective": res.objective, "seed": res.seed, "n_simulations": res.n_simulations, "wall_s": res.wall_s,
@@ -198,19 +188,22 @@ def _print_summary(d: dict) -> None:
         print(f"  {key:20s} {v:.6g}" if isinstance(v, float) else f"  {key:20s} {v}")
 
 
+def _scenario(args, model):
+    from .scenario import Scenario
+
+    return Scenario.from_model(model, variant=args.variant, backlash_model=args.backlash_model,
+                               backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0)
+
+
 def cmd_simulate(args) -> int:
     from . import plotting
     from .model_spec import load_model
     from .simulation import simulate
 
     model = load_model(args.model)
-    kw = dict(variant=args.variant, gains=args.gains, backlash_model=args.backlash_model,
-              backlash_deg=args.backlash_deg, horizon=args.horizon, r0=args.r0, play=args.play)
-    if args.engine == "casadi":
-        from .casadi_engine import simulate_casadi
-        resp = simulate_casadi(model, **kw)
-    else:
-        resp = simulate(model, **kw)
+    # the metrics alone need memory that does not grow with the horizon; the trajectory only for a file
+    resp = simulate(model, gains=args.gains, scenario=_scenario(args, model), engine=args.engine,
+                    trajectory=bool(args.csv or args.plot))
     d = resp.to_json_dict()
     if args.csv:
         atomic_write(Path(args.csv), lambda tmp: resp.to_pandas().to_csv(tmp, index=False))

@@ -2,17 +2,22 @@
 
 Within one step of length ``h`` the two delayed signals ``U = (a, b)`` are
 known from the past (the delay ``Td = m h`` is a whole number of steps): each
-is the cubic Hermite interpolant of its stored values and slopes at the ends
-of the delayed interval. Writing the cubic's moving Taylor coefficients as
+is the quintic Hermite interpolant of its stored values, one-sided slopes and
+curvatures at the ends of the delayed interval. Writing the cubic's moving Taylor coefficients as
 extra states turns each mode into an autonomous linear system
 
-    dz/dt = M z,   z = (x, d_a[0..3], d_b[0..3], 1),
+    dz/dt = M z,   z = (x, d_a[0..5], d_b[0..5], 1),
 
 whose exact step map ``exp(M h)`` (``scipy.linalg.expm``) is computed once per
 model, backlash reading, step and amplitude ``r0``. Steps that contain a mode
 switch use the Taylor series of ``exp(M s)`` at arbitrary ``s <= h`` (degree
 chosen per mode for a truncation error below 1e-17), both for the state and
 for the switching functions, so every switch is located inside its step.
+
+The two contact modes share their matrices (they differ in the constant term
+only); the kernel relies on it to advance all contact lanes with one map, and
+:func:`discretise` checks it. A mode's unused guard slot has a zero row and
+``g0 = -1``, so it never fires.
 """
 
 from __future__ import annotations
@@ -52,14 +57,14 @@ HERMITE5 = _hermite5()
 class Discretisation:
     """Arrays of the exact engine, indexed by mode slot ``mode + 1``.
 
-    Attributes are numpy arrays consumed by :mod:`study.engine`; ``valid``
-    marks which slots the backlash model uses.
+    Attributes are numpy arrays consumed by :mod:`study.kernel`; a slot the
+    backlash model does not use (``none`` has the contact slot only) holds a
+    copy of the contact slot, so every slot is safe to read.
     """
 
     h: float
     m: int  # delay in steps, Td = m h
     r0: float
-    valid: np.ndarray  # (3,) bool
     Phi: np.ndarray  # (3, 6, 6)
     GamH: np.ndarray  # (3, 6, 12) acting on the Hermite data of a, then of b
     H5: np.ndarray  # (6, 6) Hermite data -> quintic coefficients
@@ -67,7 +72,6 @@ class Discretisation:
     A: np.ndarray  # (3, 6, 6)
     B: np.ndarray  # (3, 6, 2)
     c: np.ndarray  # (3, 6)  e r0 + f0
-    Mh: np.ndarray  # (3, 19, 19)  M h
     K: np.ndarray  # (3,) Taylor degree
     ng: np.ndarray  # (3,) number of guards
     G: np.ndarray  # (3, 2, 6)
@@ -107,6 +111,29 @@ def _taylor_degree(Mh: np.ndarray, E: np.ndarray) -> int:
     raise StudyError("the step h is too large for the Taylor series of the mode maps; reduce [numerics] h")
 
 
+def _share_contact(out, K, ng, target, rows) -> None:
+    """Give the ``-alpha`` contact the maps of the ``+alpha`` contact; fill unused slots with them.
+
+    The two contacts have the same ``A`` and ``B`` (they differ in the constant
+    term), so their ``Phi`` and ``GamH`` agree up to rounding in ``expm``;
+    sharing one copy lets the kernel advance every contact lane with one map.
+    """
+    if 0 in rows:
+        for name in ("Phi", "GamH", "A", "B"):
+            if not np.allclose(out[name][0], out[name][2], rtol=1e-12, atol=1e-14 * np.abs(out[name][2]).max()):
+                raise StudyError(f"internal: the two contact modes differ in {name}; the kernel assumes they share it")
+            out[name][0] = out[name][2]
+    for s in (0, 1):
+        if s not in rows:
+            for name in ("Phi", "GamH", "aff", "A", "B", "c", "Ts_row"):
+                out[name][s] = out[name][2]
+            out["Ts0"][s] = out["Ts0"][2]
+            K[s] = K[2]
+            ng[s] = 0
+            target[s] = 2
+            rows[s] = rows[2]
+
+
 @lru_cache(maxsize=64)
 def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> Discretisation:
     p = np.array(params_key, dtype=float)
@@ -118,11 +145,11 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
         name: np.zeros(shape)
         for name, shape in {
             "Phi": (3, n, n), "GamH": (3, n, 2 * NC), "aff": (3, n), "A": (3, n, n), "B": (3, n, 2),
-            "c": (3, n), "Mh": (3, N_AUG, N_AUG), "G": (3, MAX_GUARDS, n), "g0": (3, MAX_GUARDS),
+            "c": (3, n), "G": (3, MAX_GUARDS, n), "g0": (3, MAX_GUARDS),
             "reset": (3, MAX_GUARDS), "Ts_row": (3, n), "Ts0": (3,),
         }.items()
     }
-    valid = np.zeros(3, bool)
+    out["g0"][:] = -1.0  # unused guard slots never fire
     K = np.zeros(3, np.int64)
     ng = np.zeros(3, np.int64)
     target = np.zeros((3, MAX_GUARDS), np.int64)
@@ -131,7 +158,6 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
     rows = {}
     for mode, mm in mats.items():
         s = mode + 1
-        valid[s] = True
         M = np.zeros((N_AUG, N_AUG))
         M[:n, :n] = mm.A
         M[:n, ia] = mm.B[:, 0]
@@ -149,7 +175,6 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
         out["GamH"][s, :, NC:2 * NC] = E[:n, ib:ic] @ HERMITE5
         out["aff"][s] = E[:n, ic]
         out["A"][s], out["B"][s], out["c"][s] = mm.A, mm.B, mm.e * r0 + mm.f0
-        out["Mh"][s] = M * h
         K[s] = _taylor_degree(M * h, E)
         out["Ts_row"][s], out["Ts0"][s] = mm.Ts_row, mm.Ts0
         ng[s] = len(mm.targets)
@@ -158,6 +183,7 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
             target[s, i] = tg + 1
             out["reset"][s, i] = mm.resets[i]
         rows[s] = M * h
+    _share_contact(out, K, ng, target, rows)
     Kmax = int(K.max())
     PX = np.zeros((3, Kmax + 1, n, N_AUG))  # state rows of (M h)^k / k!
     for s, Mh in rows.items():
@@ -174,7 +200,7 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
             for kk in range(K[s] + 1):
                 GT[s, i, kk] = row
                 row = row @ Mh / (kk + 1)
-    return Discretisation(h=h, m=m, r0=r0, valid=valid, K=K, ng=ng, target=target, GT=GT, PX=PX, H5=HERMITE5,
+    return Discretisation(h=h, m=m, r0=r0, K=K, ng=ng, target=target, GT=GT, PX=PX, H5=HERMITE5,
                           **out)
 
 

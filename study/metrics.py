@@ -1,11 +1,10 @@
 """The step-response metrics of SPEC section 7, as pure functions.
 
-The engine keeps ``wl`` as a piecewise cubic Hermite curve (values and
+Every engine keeps ``wl`` as a piecewise cubic Hermite curve (values and
 one-sided slopes at each node) and accumulates the metrics on it, exactly for
-that curve: the integrals by 4-point Gauss-Legendre quadrature (exact for a
-cubic times time, squared) on pieces split at every zero of the error, the
-crossings of 10 %, 90 % and the 2 % band and the peak from the cubic's roots
-and critical points. :func:`step_metrics` applies the same accumulator to any
+that curve, with :mod:`study.accumulator` (where the 2 %, 10 % and 90 %
+thresholds are written). :func:`from_accumulator` turns an accumulator into
+the SPEC metrics; :func:`step_metrics` applies the same accumulator to any
 sampled response with known slopes, so the definitions are tested on
 responses with closed forms.
 
@@ -24,7 +23,7 @@ import math
 
 import numpy as np
 
-from . import engine
+from . import accumulator as ac
 
 METRIC_KEYS = (
     "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
@@ -38,7 +37,7 @@ def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable:
     Parameters
     ----------
     acc : ndarray
-        The accumulator filled by :func:`study.engine.accumulate`.
+        The accumulator filled by :func:`study.ac.accumulate`.
     r0 : float
         Step amplitude, rad/s.
     diverged : bool
@@ -51,21 +50,21 @@ def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable:
         out.update({k: None for k in METRIC_KEYS if k != "stable"})
         out["settled"] = False
         return out
-    t10, t90 = acc[engine.I_T10], acc[engine.I_T90]
-    e_end = abs(acc[engine.I_EEND])
-    settled = e_end <= 0.02 * r0
-    tlast = acc[engine.I_TLAST]
+    t10, t90 = acc[ac.I_T10], acc[ac.I_T90]
+    e_end = abs(acc[ac.I_EEND])
+    settled = e_end <= ac.BAND * r0
+    tlast = acc[ac.I_TLAST]
     out.update({
-        "itae": float(acc[engine.I_ITAE]),
-        "iae": float(acc[engine.I_IAE]),
-        "ise": float(acc[engine.I_ISE]),
-        "itse": float(acc[engine.I_ITSE]),
-        "overshoot_pct": float(max(0.0, acc[engine.I_WMAX] - r0) / r0 * 100.0),
+        "itae": float(acc[ac.I_ITAE]),
+        "iae": float(acc[ac.I_IAE]),
+        "ise": float(acc[ac.I_ISE]),
+        "itse": float(acc[ac.I_ITSE]),
+        "overshoot_pct": float(max(0.0, acc[ac.I_WMAX] - r0) / r0 * 100.0),
         "rise_time_s": None if (math.isnan(t10) or math.isnan(t90)) else float(t90 - t10),
         # last time outside the band; a response that never left it settled at 0
         "settling_time_s": (0.0 if math.isnan(tlast) else float(tlast)) if settled else None,
         "steady_state_error": float(e_end),
-        "peak_time_s": float(acc[engine.I_TPEAK]),
+        "peak_time_s": float(acc[ac.I_TPEAK]),
         "settled": bool(settled),
     })
     return out
@@ -90,11 +89,11 @@ def step_metrics(t, wl, dwl, r0: float = 1.0) -> dict:
         The SPEC section 7 keys (``stable`` is True: no loop to judge).
     """
     t, wl, dwl = (np.asarray(a, dtype=float) for a in (t, wl, dwl))
-    acc = np.zeros(engine.N_ACC)
-    engine.acc_init(acc)
-    acc[engine.I_WMAX] = wl[0]
-    acc[engine.I_TPEAK] = t[0]
+    acc = np.zeros(ac.N_ACC)
+    ac.acc_init(acc)
+    acc[ac.I_WMAX] = wl[0]
+    acc[ac.I_TPEAK] = t[0]
     for i in range(len(t) - 1):
-        engine.accumulate(acc, t[i], t[i + 1], wl[i], wl[i + 1], dwl[i], dwl[i + 1], r0)
-    acc[engine.I_EEND] = r0 - wl[-1]
+        ac.accumulate(acc, t[i], t[i + 1], wl[i], wl[i + 1], dwl[i], dwl[i + 1], r0)
+    acc[ac.I_EEND] = r0 - wl[-1]
     return from_accumulator(acc, r0)

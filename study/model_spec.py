@@ -1,11 +1,16 @@
 """Model specifications: a drive's parameters as data, with units and sources.
 
 A model file (``models/*.toml``) holds the plant (Table 1), the backlash, the
-scenario, the engine's numerical settings and, for the paper, what it
-published. Every entry is ``name = { value = ..., unit = "...", source = "..." }``;
-the loader checks the unit against the expected one, rejects unknown and
-missing keys, non-finite numbers, non-positive inertias, stiffness and time
-constants, and names the key and the file in its one-line message.
+scenario, the engine's numerical settings, the GA, the settings of the CI
+check and, for the paper, what it published. Every entry is
+``name = { value = ..., unit = "...", source = "..." }``; the loader checks
+the unit against the expected one, rejects unknown and missing keys,
+non-finite numbers, non-positive inertias, stiffness and time constants, and
+names the key and the file in its one-line message.
+
+The paper's file is package data, ``study/models/paper.toml`` (the checkout's
+``models/paper.toml`` is a symlink to it), so ``load_model()`` finds it
+wherever the package is installed.
 
 Example
 -------
@@ -27,7 +32,8 @@ from typing import Any
 
 from .errors import StudyError
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+# package data (pyproject.toml [tool.setuptools.package-data]), so an installed wheel has it too
+MODELS_DIR = Path(__file__).resolve().parent / "models"
 PAPER_MODEL = MODELS_DIR / "paper.toml"
 
 # name -> (unit, must be strictly positive)
@@ -68,17 +74,11 @@ GA_KEYS = {
     "penalty_infeasible": ("-", True), "penalty_unstable": ("-", True), "matlab_elite_count": ("-", False),
     "matlab_crossover_fraction": ("-", False), "budget": ("simulations", True),
 }
+# the settings of the CI check of the GA; the engine's regression values are in tests/data/regression.toml
 TARGET_KEYS = {
     "ci_population": ("-", True), "ci_generations": ("-", True), "ci_seed": ("-", False),
-    "ci_itae_max": ("rad*s", True), "reproduced_rel_tol": ("-", True),
+    "ci_itae_max": ("rad*s", True),
 }
-# the reproduced metrics of Table 3's gains, per reading: paper_<metric>_<variant>_<backlash model>_<play>
-TARGET_METRIC_UNITS = {"itae": "rad*s", "overshoot_pct": "%", "rise_time_s": "s"}
-TARGET_READINGS = ("none_rigid", "deadzone_total", "deadzone_half", "physical_total", "physical_half")
-for _metric, _unit in TARGET_METRIC_UNITS.items():
-    for _variant in ("parallel", "feedback", "pi"):
-        for _reading in TARGET_READINGS:
-            TARGET_KEYS[f"paper_{_metric}_{_variant}_{_reading}"] = (_unit, True)
 SECTIONS = ("meta", "plant", "backlash", "scenario", "numerics", "published", "ga", "targets")
 
 
@@ -223,7 +223,7 @@ def load_model(path: str | Path | None = None) -> Model:
     Parameters
     ----------
     path : str or Path, optional
-        A TOML model file; default ``models/paper.toml``.
+        A TOML model file; default the paper's, :data:`PAPER_MODEL`.
 
     Returns
     -------

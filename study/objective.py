@@ -6,12 +6,14 @@
 ones less overshoot is better); ``J = penalty_unstable`` for a linearly
 unstable or diverging candidate. Never NaN, never an exception.
 
-A :class:`CachedObjective` evaluates a whole population in one batched call to
-:func:`study.evaluate` and never simulates a genome twice. A genome whose
-linearised loop is unstable gets ``penalty_unstable`` from the pole check
-alone, without a simulation: its J would be the same (``stable`` is false
-either way), and such runs are a quarter to two fifths of a GA's simulation
-time. Its recorded metrics are then NaN.
+What is optimised is a :class:`study.Scenario` (the setting) and an
+:class:`Objective` (the limit and the penalties, from the model file's
+``[ga]``). A :class:`CachedObjective` evaluates a whole population in one
+batched call to :func:`study.evaluate` and never simulates a genome twice. A
+genome whose linearised loop is unstable gets ``penalty_unstable`` from the
+pole check alone, without a simulation: its J would be the same (``stable``
+is false either way), and such runs are a quarter to two fifths of a GA's
+simulation time. Its recorded metrics are then NaN.
 """
 
 from __future__ import annotations
@@ -21,11 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .linear import max_real_poles
 from .model_spec import Model
-from .simulation import evaluate
+from .plant import GAIN_NAMES
+from .scenario import Scenario
+from .simulation import evaluate, linear_stable
 
-GENES = ("kp", "ki", "kp1", "kd1")
+GENES = GAIN_NAMES  # the genome: one gene per gain
 RECORD = ("itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
           "steady_state_error", "peak_time_s", "stable", "settled", "n_switches")
 # what is recorded for a genome that the pole check rejects (not simulated)
@@ -33,32 +36,21 @@ UNSTABLE_RECORD = {**{k: float("nan") for k in RECORD}, "stable": False, "settle
 
 
 @dataclass(frozen=True)
-class Problem:
-    """What is optimised: the scenario, the limit and the penalties."""
+class Objective:
+    """The overshoot limit (%) and the finite penalties of J."""
 
-    model: Model
-    variant: str = "pi"
-    backlash_model: str = "physical"
-    backlash_deg: float = 1.0
-    play: str = "total"
-    horizon: float = 5.0
-    r0: float = 1.0
     overshoot_limit_pct: float = 20.0
     penalty_infeasible: float = 1e5
     penalty_unstable: float = 1e7
 
     @classmethod
-    def from_model(cls, model: Model, **overrides) -> Problem:
+    def from_model(cls, model: Model) -> Objective:
         ga = model.ga
-        kw = dict(
-            backlash_model=model.backlash_model, backlash_deg=model.backlash_deg, horizon=model.horizon, r0=model.r0,
-            overshoot_limit_pct=ga.get("overshoot_limit_pct", 20.0),
-            penalty_infeasible=ga.get("penalty_infeasible", 1e5), penalty_unstable=ga.get("penalty_unstable", 1e7),
-        )
-        kw.update({k: v for k, v in overrides.items() if v is not None})
-        return cls(model=model, **kw)
+        return cls(overshoot_limit_pct=ga.get("overshoot_limit_pct", 20.0),
+                   penalty_infeasible=ga.get("penalty_infeasible", 1e5),
+                   penalty_unstable=ga.get("penalty_unstable", 1e7))
 
-    def objective(self, df: pd.DataFrame) -> np.ndarray:
+    def __call__(self, df: pd.DataFrame) -> np.ndarray:
         """J of each row of an :func:`study.evaluate` table."""
         itae = df["itae"].to_numpy(float)
         os_ = df["overshoot_pct"].to_numpy(float)
@@ -70,6 +62,10 @@ class Problem:
         J[inf] = self.penalty_infeasible + (os_[inf] - self.overshoot_limit_pct)
         return J
 
+    def feasible(self, J) -> np.ndarray:
+        """Which values of J belong to a feasible candidate."""
+        return np.asarray(J) < self.penalty_infeasible
+
 
 @dataclass
 class CachedObjective:
@@ -79,11 +75,22 @@ class CachedObjective:
     unit), ``n_rejected_unstable`` those of them settled by the pole check.
     """
 
-    problem: Problem
+    model: Model
+    scenario: Scenario
+    objective: Objective = None
     cache: dict = field(default_factory=dict)
     n_simulations: int = 0
     n_chattering: int = 0
     n_rejected_unstable: int = 0
+
+    def __post_init__(self):
+        if self.objective is None:
+            self.objective = Objective.from_model(self.model)
+
+    @classmethod
+    def for_model(cls, model: Model, **scenario) -> CachedObjective:
+        """The objective of ``model`` in the scenario of its defaults and the given overrides."""
+        return cls(model, Scenario.from_model(model, **scenario))
 
     def __call__(self, G: np.ndarray) -> np.ndarray:
         G = np.atleast_2d(np.asarray(G, dtype=float))
@@ -94,15 +101,14 @@ class CachedObjective:
                 todo.append(i)
                 seen.add(k)
         if todo:
-            P = self.problem
             idx = np.array(todo)
-            lin_ok = max_real_poles(P.model.plant, P.variant, G[idx]) < 0.0
+            lin_ok = linear_stable(self.model, self.scenario.variant, G[idx])
             for i in idx[~lin_ok]:
-                self.cache[keys[i]] = (float(P.penalty_unstable), dict(UNSTABLE_RECORD))
+                self.cache[keys[i]] = (float(self.objective.penalty_unstable), dict(UNSTABLE_RECORD))
             sim = idx[lin_ok]
             if sim.size:
-                df = evaluate(P.model, P.variant, G[sim], P.backlash_model, P.backlash_deg, P.horizon, P.r0, P.play)
-                J = P.objective(df)
+                df = evaluate(self.model, gains=G[sim], scenario=self.scenario)
+                J = self.objective(df)
                 recs = df[list(RECORD)].to_dict("records")
                 for i, j, rec in zip(sim, J, recs):
                     self.cache[keys[i]] = (float(j), rec)

@@ -43,14 +43,13 @@ from functools import cache, lru_cache
 import casadi as ca
 import numpy as np
 
-from .errors import StudyError
 from .model_spec import BACKLASH_MODELS, PlantParams
+from .scenario import VARIANTS, check_choice
 
 STATE_NAMES = ("wm", "wl", "theta_d", "theta_b", "xi", "q")
 N_STATES = len(STATE_NAMES)
 PARAM_NAMES = ("Jm", "Jl", "bm", "bl", "k", "b", "Td", "Tc", "alpha")
 GAIN_NAMES = ("kp", "ki", "kp1", "kd1")
-VARIANTS = ("series", "parallel", "feedback", "pi")
 MODES = (-1, 0, 1)
 
 
@@ -87,18 +86,6 @@ class SymbolicLoop:
     kd: ca.SX  # derivative gain of the variant's w signal
 
 
-def check_variant(variant: str) -> None:
-    if variant not in VARIANTS:
-        raise StudyError(f"unknown variant {variant!r}; use one of {', '.join(VARIANTS)}")
-
-
-def check_backlash_model(backlash_model: str) -> None:
-    if backlash_model not in BACKLASH_MODELS:
-        raise StudyError(
-            f"unknown backlash model {backlash_model!r}; use one of {', '.join(BACKLASH_MODELS)}"
-        )
-
-
 def _controller(variant, x, r, gains):
     """Return ``(y, w, kd)`` with ``u = y + kd * dw/dt`` (SPEC section 5)."""
     kp, ki, kp1, kd1 = (gains[i] for i in range(4))
@@ -118,8 +105,8 @@ def _controller(variant, x, r, gains):
 @cache
 def symbolic_loop(backlash_model: str, variant: str) -> SymbolicLoop:
     """Build the symbolic hybrid closed loop (cached; parameters stay symbolic)."""
-    check_backlash_model(backlash_model)
-    check_variant(variant)
+    check_choice("backlash model", backlash_model, BACKLASH_MODELS)
+    check_choice("variant", variant, VARIANTS)
     x = ca.SX.sym("x", N_STATES)
     U = ca.SX.sym("U", 2)
     r = ca.SX.sym("r")

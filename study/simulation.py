@@ -1,4 +1,4 @@
-"""Simulation of the closed loop: one gain set (:func:`simulate`) or many (:func:`evaluate`).
+"""Simulation of the closed loop: one gain set (:func:`simulate`) or many (:func:`evaluate`), by any engine.
 
 The public API of SPEC section 8::
 
@@ -9,58 +9,34 @@ The public API of SPEC section 8::
     resp.metrics          # SPEC section 7
     resp.to_pandas()      # t, wm, wl, Ts, Tm, u, mode
     study.evaluate(model, variant="pi", gains=G, backlash_model="physical")   # DataFrame
+
+The setting may also be given as one :class:`study.Scenario` (``scenario=``).
+This module is the one place, for every engine (:mod:`study.engine`), where
+the gains are checked, the linearised loop is tested for stability and the
+metrics and the response's parameters are assembled.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
-from . import engine
-from .discretise import discretise
+from .accumulator import CHATTER, DIVERGED, I_TDIV
+from .engine import get_engine
 from .errors import StudyError
 from .linear import max_real_poles
-from .metrics import METRIC_KEYS, from_accumulator
+from .metrics import from_accumulator
 from .model_spec import Model, load_model
-from .plant import (
-    GAIN_NAMES,
-    STATE_NAMES,
-    check_backlash_model,
-    check_variant,
-    controller_rows,
-    param_vector,
-)
+from .plant import GAIN_NAMES, STATE_NAMES
+from .scenario import Scenario
 
-PLAY_READINGS = ("total", "half")
-
-
-def alpha_rad(backlash_deg: float, play: str = "total") -> float:
-    """Half the play ``alpha`` in rad: ``total`` reads ``backlash_deg`` as the total play."""
-    if play not in PLAY_READINGS:
-        raise StudyError(f"unknown play reading {play!r}; use 'total' (alpha = deg/2) or 'half' (alpha = deg)")
-    deg = backlash_deg / 2 if play == "total" else backlash_deg
-    return math.radians(deg)
-
-
-def _check_number(name, value, positive=False):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise StudyError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise StudyError(f"{name} must be finite, got {value}")
-    if positive and v <= 0:
-        raise StudyError(f"{name} must be > 0, got {value}")
-    if v < 0:
-        raise StudyError(f"{name} must be >= 0, got {value}")
-    return v
+DIAGNOSTIC_KEYS = ("n_switches", "diverged", "t_diverged_s", "chattering")
 
 
 def check_gains(gains) -> np.ndarray:
-    """Validate gain sets: finite, non-negative; returns shape (n, 4)."""
+    """Validate gain sets: finite, non-negative, four per set; returns shape (n, 4) with n >= 1."""
     try:
         G = np.array(gains, dtype=float)
     except (TypeError, ValueError):
@@ -68,6 +44,8 @@ def check_gains(gains) -> np.ndarray:
     G = np.atleast_2d(G)
     if G.ndim != 2 or G.shape[1] != 4:
         raise StudyError(f"gains must have 4 entries (kp, ki, kp1, kd1) per set, got shape {G.shape}")
+    if G.shape[0] == 0:
+        raise StudyError("gains: the population is empty; give at least one gain set (kp, ki, kp1, kd1)")
     if not np.all(np.isfinite(G)):
         raise StudyError("gains must be finite (no NaN or inf)")
     if np.any(G < 0):
@@ -75,61 +53,39 @@ def check_gains(gains) -> np.ndarray:
     return G
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """One simulation setting (everything but the gains)."""
-
-    variant: str
-    backlash_model: str
-    backlash_deg: float
-    play: str
-    alpha: float
-    horizon: float
-    r0: float
+def _resolve(model, scenario, **settings) -> tuple[Model, Scenario]:
+    """The model (loaded if a path or None) and the scenario (built from the model's defaults and settings)."""
+    model = model if isinstance(model, Model) else load_model(model)
+    if scenario is None:
+        scenario = Scenario.from_model(model, **settings)
+    elif not isinstance(scenario, Scenario):
+        raise StudyError(f"scenario must be a study.Scenario, got {type(scenario).__name__}")
+    return model, scenario
 
 
-def _scenario(model, variant, backlash_model, backlash_deg, horizon, r0, play) -> Scenario:
-    check_variant(variant)
-    backlash_model = model.backlash_model if backlash_model is None else backlash_model
-    check_backlash_model(backlash_model)
-    deg = model.backlash_deg if backlash_deg is None else _check_number("backlash_deg", backlash_deg)
-    T = model.horizon if horizon is None else _check_number("horizon", horizon, positive=True)
-    r = model.r0 if r0 is None else _check_number("r0", r0, positive=True)
-    a = alpha_rad(deg, play)
-    if backlash_model == "none":
-        a = 0.0
-    return Scenario(variant, backlash_model, float(deg), play, a, float(T), float(r))
+def linear_stable(model: Model, variant: str, G: np.ndarray) -> np.ndarray:
+    """SPEC's linear test: the contact loop's poles (delay by Pade) in the open left half-plane, per gain set."""
+    return max_real_poles(model.plant, variant, G) < 0.0
 
 
-def _run(model: Model, sc: Scenario, G: np.ndarray, record: bool):
-    p = param_vector(model.plant, sc.alpha)
-    h = model.numerics.h
-    # a play of zero is the rigid gear: simulate it as such, not as endless chattering on the edge
-    dynamics = sc.backlash_model if sc.alpha > 0 else "none"
-    D = discretise(p, dynamics, h, sc.r0)
-    n_steps = max(1, math.ceil(sc.horizon / h - 1e-9))
-    slot0 = 2 if dynamics == "none" else 1
-    Ca, Da, Cb, Db, _kd = controller_rows(dynamics, sc.variant, p, G)
-    bound = model.numerics.divergence_bound * sc.r0
-    args = (
-        D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.PX, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.GT,
-        D.Ts_row, D.Ts0, D.H5, h, D.m, sc.r0, n_steps, sc.horizon, slot0, bound,
-        model.numerics.max_switches_per_step,
-    )
-    return args, (Ca, Da, Cb, Db), n_steps
-
-
-def _finalise(acc, flags, nsw, sc: Scenario, stable_lin: bool) -> dict:
-    """SPEC section 7 metrics plus the engine's diagnostics."""
-    diverged = bool(flags & engine.DIVERGED)
-    out = from_accumulator(acc, sc.r0, diverged=diverged, stable=stable_lin)
+def finalise(acc, flags: int, n_switches: int, scenario: Scenario, stable_lin: bool) -> dict:
+    """SPEC section 7 metrics plus the engine's diagnostics (:data:`DIAGNOSTIC_KEYS`)."""
+    diverged = bool(flags & DIVERGED)
+    out = from_accumulator(acc, scenario.r0, diverged=diverged, stable=stable_lin)
     out.update({
-        "n_switches": int(nsw),
+        "n_switches": int(n_switches),
         "diverged": diverged,
-        "t_diverged_s": float(acc[engine.I_TDIV]) if diverged else None,
-        "chattering": bool(flags & engine.CHATTER),
+        "t_diverged_s": float(acc[I_TDIV]) if diverged else None,
+        "chattering": bool(flags & CHATTER),
     })
     return out
+
+
+def run_params(model: Model, scenario: Scenario, gains, engine: str, extra: dict) -> dict:
+    """Everything a response was computed from: model, scenario, gains, engine (and its own settings)."""
+    return {"model": model.name, "model_path": model.path, **scenario.as_dict(),
+            "gains": dict(zip(GAIN_NAMES, map(float, gains))), "engine": engine, "plant": model.plant.as_dict(),
+            **extra}
 
 
 @dataclass(frozen=True)
@@ -139,7 +95,8 @@ class Response:
     Attributes
     ----------
     t : ndarray
-        Output times, s: the grid of the engine and every switch time.
+        Output times, s: the grid of the engine and every switch time (empty
+        when the trajectory was not kept).
     wm, wl : ndarray
         Motor and load speed, rad/s.
     theta_d, theta_b : ndarray
@@ -153,9 +110,9 @@ class Response:
     switch_times : ndarray
         Every mode switch, s; ``switch_modes`` the mode entered.
     metrics : dict
-        SPEC section 7 plus ``n_switches``, ``diverged``, ``chattering``.
+        SPEC section 7 plus ``n_switches``, ``diverged``, ``t_diverged_s``, ``chattering``.
     params : dict
-        Everything used: model, variant, backlash reading, horizon, r0, gains.
+        Everything used: model, variant, backlash reading, horizon, r0, gains, engine.
     """
 
     t: np.ndarray
@@ -184,25 +141,34 @@ class Response:
     def to_json_dict(self) -> dict:
         """The SPEC section 8 JSON object."""
         P = self.params
-        d = {
-            "variant": P["variant"], "backlash_model": P["backlash_model"], "backlash_deg": P["backlash_deg"],
-            "play": P["play"], "alpha_rad": P["alpha_rad"], "horizon_s": P["horizon_s"], "r0": P["r0"],
-            "gains": dict(P["gains"]), "model": P["model"],
-        }
+        d = {k: P[k] for k in ("variant", "backlash_model", "backlash_deg", "play", "alpha_rad", "horizon_s", "r0")}
+        d.update({"gains": dict(P["gains"]), "model": P["model"], "engine": P["engine"]})
         d.update(self.metrics)
         return d
 
 
-def simulate(model: Model | str | None = None, variant: str = "pi", gains=None, backlash_model: str | None = None,
-             backlash_deg: float | None = None, horizon: float | None = None, r0: float | None = None,
-             play: str = "total") -> Response:
-    """Simulate the step response of one gain set with the exact engine.
+def _response(trace, metrics: dict, params: dict) -> Response:
+    sig = trace.signals
+    X = sig.get("x", np.zeros((0, len(STATE_NAMES))))
+    empty = np.zeros(0)
+    states = {name: X[:, i] for i, name in enumerate(STATE_NAMES)}
+    return Response(t=sig.get("t", empty), Ts=sig.get("Ts", empty), Tm=sig.get("Tm", empty), u=sig.get("u", empty),
+                    mode=sig.get("mode", np.zeros(0, np.int64)), switch_times=trace.switch_times,
+                    switch_modes=trace.switch_modes, metrics=metrics, params=params, **states)
+
+
+def simulate(model: Model | str | None = None, variant: str | None = None, gains=None,
+             backlash_model: str | None = None, backlash_deg: float | None = None, horizon: float | None = None,
+             r0: float | None = None, play: str | None = None, *, scenario: Scenario | None = None,
+             engine: str = "exact", trajectory: bool = True, **engine_options) -> Response:
+    """Simulate the step response of one gain set.
 
     Parameters
     ----------
     model : Model or path, optional
         Default: the paper's plant (``models/paper.toml``).
-    variant : {'pi', 'parallel', 'feedback', 'series'}
+    variant : {'pi', 'parallel', 'feedback', 'series'}, optional
+        Default ``pi``.
     gains : sequence of 4 floats, optional
         ``(kp, ki, kp1, kd1)``; default: Table 3.
     backlash_model : {'none', 'deadzone', 'physical'}, optional
@@ -210,56 +176,35 @@ def simulate(model: Model | str | None = None, variant: str = "pi", gains=None, 
         The backlash size in degrees (default the model's, 1).
     horizon, r0 : float, optional
         Horizon (s) and step amplitude (rad/s).
-    play : {'total', 'half'}
-        Reading of ``backlash_deg``: total play (``alpha = deg/2``) or half-play.
+    play : {'total', 'half'}, optional
+        Reading of ``backlash_deg``: total play (``alpha = deg/2``, default) or half-play.
+    scenario : Scenario, optional
+        All of the above at once (then leave them unset).
+    engine : {'exact', 'casadi'}
+        See :mod:`study.engine`; ``engine_options`` go to it (casadi: ``pade_order``, ...).
+    trajectory : bool
+        Keep the trajectory (default). Without it only the metrics are computed,
+        in memory that does not grow with the horizon.
 
     Returns
     -------
     Response
     """
-    model = model if isinstance(model, Model) else load_model(model)
-    gains = model.published_gains if gains is None else gains
-    G = check_gains(gains)
+    model, sc = _resolve(model, scenario, variant=variant, backlash_model=backlash_model,
+                         backlash_deg=backlash_deg, horizon=horizon, r0=r0, play=play)
+    G = check_gains(model.published_gains if gains is None else gains)
     if G.shape[0] != 1:
         raise StudyError("simulate takes one gain set; use evaluate for many")
-    sc = _scenario(model, variant, backlash_model, backlash_deg, horizon, r0, play)
-    args, (Ca, Da, Cb, Db), n_steps = _run(model, sc, G, record=True)
-    extra = 2 * n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
-    while True:
-        cap = n_steps + 1 + extra
-        rec_t, rec_x, rec_mode = np.zeros(cap), np.zeros((cap, 6)), np.zeros(cap, np.int64)
-        rec_Ts, rec_Tm, rec_u = np.zeros(cap), np.zeros(cap), np.zeros(cap)
-        sw_t, sw_m = np.zeros(extra), np.zeros(extra, np.int64)
-        acc = np.zeros(engine.N_ACC)
-        flags, nsw, nrec = engine.run_lane(
-            *args, Ca[0], Da[0], Cb[0], Db[0], model.plant.Tc, acc, sw_t, sw_m,
-            True, rec_t, rec_x, rec_mode, rec_Ts, rec_Tm, rec_u,
-        )
-        if not (flags & engine.TRUNCATED or nsw > extra) or extra > 10**8:
-            break
-        extra *= 8
-    stable_lin = bool(max_real_poles(model.plant, variant, G)[0] < 0.0)
-    metrics = _finalise(acc, flags, nsw, sc, stable_lin)
-    X = rec_x[:nrec]
-    ns = min(nsw, sw_t.shape[0])
-    params = {
-        "model": model.name, "model_path": model.path, "variant": variant,
-        "backlash_model": sc.backlash_model, "backlash_deg": sc.backlash_deg, "play": play,
-        "alpha_rad": sc.alpha, "horizon_s": sc.horizon, "r0": sc.r0,
-        "gains": dict(zip(GAIN_NAMES, map(float, G[0]))), "engine": "exact", "h_s": model.numerics.h,
-        "plant": model.plant.as_dict(),
-    }
-    sig = {name: X[:, i].copy() for i, name in enumerate(STATE_NAMES)}
-    return Response(
-        t=rec_t[:nrec].copy(), Ts=rec_Ts[:nrec].copy(), Tm=rec_Tm[:nrec].copy(), u=rec_u[:nrec].copy(),
-        mode=rec_mode[:nrec].copy(), switch_times=sw_t[:ns].copy(), switch_modes=sw_m[:ns].copy(),
-        metrics=metrics, params=params, **sig,
-    )
+    eng = get_engine(engine)
+    trace = eng.run_one(model, sc, G[0], trajectory=trajectory, **engine_options)
+    metrics = finalise(trace.acc, trace.flags, trace.n_switches, sc, bool(linear_stable(model, sc.variant, G)[0]))
+    return _response(trace, metrics, run_params(model, sc, G[0], eng.name, trace.extra))
 
 
-def evaluate(model: Model | str | None = None, variant: str = "pi", gains=None, backlash_model: str | None = None,
-             backlash_deg: float | None = None, horizon: float | None = None, r0: float | None = None,
-             play: str = "total") -> pd.DataFrame:
+def evaluate(model: Model | str | None = None, variant: str | None = None, gains=None,
+             backlash_model: str | None = None, backlash_deg: float | None = None, horizon: float | None = None,
+             r0: float | None = None, play: str | None = None, *, scenario: Scenario | None = None,
+             engine: str = "exact") -> pd.DataFrame:
     """Metrics of many gain sets in one call: the batched path of the optimisers.
 
     Parameters
@@ -273,22 +218,18 @@ def evaluate(model: Model | str | None = None, variant: str = "pi", gains=None, 
     pandas.DataFrame
         One row per gain set, in order: ``kp, ki, kp1, kd1``, the SPEC section 7
         metrics (NaN where SPEC says null), ``n_switches``, ``diverged``,
-        ``t_diverged_s``, ``chattering``.
+        ``t_diverged_s`` (NaN unless diverged), ``chattering``.
     """
-    model = model if isinstance(model, Model) else load_model(model)
+    model, sc = _resolve(model, scenario, variant=variant, backlash_model=backlash_model,
+                         backlash_deg=backlash_deg, horizon=horizon, r0=r0, play=play)
     G = check_gains(model.published_gains if gains is None else gains)
-    sc = _scenario(model, variant, backlash_model, backlash_deg, horizon, r0, play)
-    args, (Ca, Da, Cb, Db), _ = _run(model, sc, G, record=False)
-    n = G.shape[0]
-    acc = np.zeros((n, engine.N_ACC))
-    flags = np.zeros(n, np.int64)
-    nsw = np.zeros(n, np.int64)
-    engine.run_population(*args, Ca, Da, Cb, Db, model.plant.Tc, acc, flags, nsw)
-    stable_lin = max_real_poles(model.plant, variant, G) < 0.0
-    rows = [_finalise(acc[i], flags[i], nsw[i], sc, bool(stable_lin[i])) for i in range(n)]
+    acc, flags, nsw = get_engine(engine).run_many(model, sc, G)
+    stable_lin = linear_stable(model, sc.variant, G)
+    rows = [finalise(acc[i], flags[i], nsw[i], sc, bool(stable_lin[i])) for i in range(G.shape[0])]
     # one column at a time: a DataFrame of row dicts plus casts costs more than the kernel for small batches
     cols = {g: G[:, j].copy() for j, g in enumerate(GAIN_NAMES)}
     for k in rows[0]:
         vals = [r[k] for r in rows]
-        cols[k] = np.array(vals, dtype=float) if k in METRIC_KEYS and k not in ("stable", "settled") else vals
+        numeric = k not in ("stable", "settled", "diverged", "chattering", "n_switches")
+        cols[k] = np.array([np.nan if v is None else v for v in vals], dtype=float) if numeric else vals
     return pd.DataFrame(cols)

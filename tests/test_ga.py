@@ -8,7 +8,7 @@ import pytest
 
 import study
 from study.ga import GASettings, run_ga
-from study.objective import CachedObjective, Problem
+from study.objective import CachedObjective, Objective
 from study.optimizers import OPTIMIZERS, run_optimizer
 
 MODEL = study.load_model()
@@ -44,7 +44,7 @@ def test_ga_finds_a_known_optimum(reading):
 
 def test_same_seed_same_bits_other_seed_differs():
     s = GASettings.from_model(MODEL, population=10, generations=4)
-    f = lambda: CachedObjective(Problem.from_model(MODEL, variant="pi"))  # noqa: E731
+    f = lambda: CachedObjective.for_model(MODEL, variant="pi")  # noqa: E731
     a, b, c = run_ga(f(), s, 7), run_ga(f(), s, 7), run_ga(f(), s, 8)
     assert np.array_equal(a.gains, b.gains) and a.objective == b.objective
     pd.testing.assert_frame_equal(a.history, b.history)
@@ -53,25 +53,25 @@ def test_same_seed_same_bits_other_seed_differs():
 
 def test_kept_genomes_are_not_simulated_again():
     s = GASettings.from_model(MODEL, population=12, generations=6)
-    res = run_ga(CachedObjective(Problem.from_model(MODEL, variant="pi")), s, 0)
+    res = run_ga(CachedObjective.for_model(MODEL, variant="pi"), s, 0)
     # 12 at the start, then at most the 6 children + the mutated rows per generation
     assert res.n_simulations < 12 * 7
     assert res.history["n_simulations"].iloc[-1] == res.n_simulations
 
 
 def test_over_the_limit_never_beats_feasible_and_penalties_are_finite():
-    P = Problem.from_model(MODEL)
+    P = Objective.from_model(MODEL)
     df = pd.DataFrame({
         "itae": [0.5, 0.01, np.nan, 12000.0, 0.02], "overshoot_pct": [5.0, 25.0, np.nan, 10.0, 19.999],
         "stable": [True, True, False, True, False],
     })
-    J = P.objective(df)
+    J = P(df)
     assert np.all(np.isfinite(J))
     assert J[1] > max(J[0], J[3])  # overshoot 25 % with ITAE 0.01 loses to every feasible candidate
     assert J[2] == J[4] == P.penalty_unstable > J[1]
     assert J[0] == 0.5 and J[3] == 12000.0
     # on real simulations: unstable gains get the finite penalty
-    f = CachedObjective(P)
+    f = CachedObjective.for_model(MODEL)
     Jr = f(np.array([MODEL.published_gains, [100.0, 200.0, 20.0, 2.0]]))
     assert np.all(np.isfinite(Jr)) and Jr[0] < P.penalty_infeasible
 
@@ -79,19 +79,19 @@ def test_over_the_limit_never_beats_feasible_and_penalties_are_finite():
 @pytest.mark.parametrize("name", [o for o in OPTIMIZERS if o != "ga"])
 def test_baselines_respect_budget_and_bounds(name):
     s = GASettings.from_model(MODEL)
-    f = CachedObjective(Problem.from_model(MODEL, variant="feedback"))
+    f = CachedObjective.for_model(MODEL, variant="feedback")
     res = run_optimizer(name, f, s, seed=1, budget=120)
     assert res.n_simulations <= 120 + s.population  # a batch may finish past the budget
     assert np.all(res.gains >= np.array(s.lower)) and np.all(res.gains <= np.array(s.upper))
     assert np.isfinite(res.objective)
-    again = run_optimizer(name, CachedObjective(Problem.from_model(MODEL, variant="feedback")), s, seed=1, budget=120)
+    again = run_optimizer(name, CachedObjective.for_model(MODEL, variant="feedback"), s, seed=1, budget=120)
     assert np.array_equal(res.gains, again.gains)
 
 
 def test_ci_target_a_short_seeded_run_meets_the_design_spec():
     t = MODEL.targets
     s = GASettings.from_model(MODEL, population=int(t["ci_population"]), generations=int(t["ci_generations"]))
-    res = run_ga(CachedObjective(Problem.from_model(MODEL, variant="pi")), s, int(t["ci_seed"]))
+    res = run_ga(CachedObjective.for_model(MODEL, variant="pi"), s, int(t["ci_seed"]))
     assert res.metrics["overshoot_pct"] < MODEL.ga["overshoot_limit_pct"]
     assert res.metrics["itae"] <= t["ci_itae_max"]
 
@@ -115,5 +115,5 @@ def test_tune_json(cli):
 def test_two_switches_at_one_instant_do_not_break_a_run():
     # seed 3 of the Table-2 GA (pi, physical) meets a candidate whose gear switches twice at
     # one instant; the delayed input then has a piece of zero length (once a ZeroDivisionError)
-    res = run_ga(CachedObjective(Problem.from_model(MODEL, variant="pi")), GASettings.from_model(MODEL), 3)
+    res = run_ga(CachedObjective.for_model(MODEL, variant="pi"), GASettings.from_model(MODEL), 3)
     assert np.isfinite(res.objective) and res.metrics["overshoot_pct"] < 20

@@ -1,5 +1,6 @@
 """The model file loader: the paper's values, and every kind of bad file rejected in one line."""
 
+import math
 import re
 from pathlib import Path
 
@@ -57,6 +58,11 @@ def test_a_users_drive_is_another_file(tmp_path):
     f = write(tmp_path, re.sub(r"Jl = \{ value = 5.6", "Jl = { value = 2.0", PAPER))
     m = study.load_model(f)
     assert m.plant.Jl == 2.0 and m.sha256 != study.load_model().sha256
-    r1 = study.simulate(m, "pi", backlash_model="none")
-    r0 = study.simulate(None, "pi", backlash_model="none")
-    assert r1.metrics["itae"] != r0.metrics["itae"]
+    r1 = study.simulate(m, "pi", backlash_model="none").metrics["itae"]
+    r0 = study.simulate(None, "pi", backlash_model="none").metrics["itae"]
+    # the same content under another name simulates bit for bit like the default: only the content matters
+    same = tmp_path / "same.toml"
+    same.write_text(PAPER)
+    assert math.isclose(study.simulate(study.load_model(same), "pi", backlash_model="none").metrics["itae"], r0, rel_tol=0)
+    # a lighter load answers faster: ITAE drops (measured 0.0227 vs 0.0718), by far more than the engine's ~1e-7 error
+    assert r1 < 0.9 * r0

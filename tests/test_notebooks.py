@@ -15,7 +15,7 @@ import pytest
 import study
 from study.campaign import run_campaign
 from study.ga import GASettings, run_ga
-from study.objective import CachedObjective, Problem
+from study.objective import CachedObjective
 
 ROOT = Path(__file__).resolve().parent.parent
 EXPLORE = ROOT / "notebooks" / "explore.ipynb"
@@ -90,9 +90,9 @@ def test_explore_notebook_runs(kernel, monkeypatch):
     assert f"population {EXPLORE_GA['population']}, generations {EXPLORE_GA['generations']}" in ga_text
     J = printed_float(ga_text, "best objective J")
     assert math.isfinite(J)
-    problem = Problem.from_model(model, variant="pi", backlash_model="physical", backlash_deg=1.0, play="total",
-                                 horizon=5.0)
-    res = run_ga(CachedObjective(problem), GASettings.from_model(model, **EXPLORE_GA), seed=0)
+    objective = CachedObjective.for_model(model, variant="pi", backlash_model="physical", backlash_deg=1.0,
+                                          play="total", horizon=5.0)
+    res = run_ga(objective, GASettings.from_model(model, **EXPLORE_GA), seed=0)
     assert J == pytest.approx(res.objective, rel=1e-12)
 
     # the figures were drawn inline (the Agg backend chosen by study.plotting did not swallow them)

@@ -40,7 +40,8 @@ from scipy.optimize import brentq
 from ..metrics import step_metrics
 from ..model_spec import Model
 from ..plant import VARIANTS
-from ..simulation import alpha_rad, simulate
+from ..scenario import alpha_rad
+from ..simulation import simulate
 
 BACKLASH_READINGS = (("none", "-"), ("deadzone", "total"), ("deadzone", "half"), ("physical", "total"),
                      ("physical", "half"))

@@ -1,0 +1,186 @@
+"""Exact per-mode discretisation of the closed loop for the default engine.
+
+Within one step of length ``h`` the two delayed signals ``U = (a, b)`` are
+known from the past (the delay ``Td = m h`` is a whole number of steps): each
+is the cubic Hermite interpolant of its stored values and slopes at the ends
+of the delayed interval. Writing the cubic's moving Taylor coefficients as
+extra states turns each mode into an autonomous linear system
+
+    dz/dt = M z,   z = (x, d_a[0..3], d_b[0..3], 1),
+
+whose exact step map ``exp(M h)`` (``scipy.linalg.expm``) is computed once per
+model, backlash reading, step and amplitude ``r0``. Steps that contain a mode
+switch use the Taylor series of ``exp(M s)`` at arbitrary ``s <= h`` (degree
+chosen per mode for a truncation error below 1e-17), both for the state and
+for the switching functions, so every switch is located inside its step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import scipy.linalg
+
+from study.errors import StudyError
+from study.plant import N_STATES, mode_matrices
+
+NC = 6  # quintic: coefficients per delayed signal
+N_AUG = N_STATES + 2 * NC + 1  # state, two quintic inputs, constant
+MAX_GUARDS = 2
+
+
+def _hermite5() -> np.ndarray:
+    """Hermite data (f0, h f0', h^2 f0'', f1, h f1', h^2 f1'') -> coefficients of p(s), s = tau/h."""
+    V = np.zeros((6, 6))
+    for j in range(6):
+        V[0, j] = 1.0 if j == 0 else 0.0
+        V[1, j] = 1.0 if j == 1 else 0.0
+        V[2, j] = 2.0 if j == 2 else 0.0
+        V[3, j] = 1.0
+        V[4, j] = j
+        V[5, j] = j * (j - 1)
+    return np.linalg.inv(V)
+
+
+HERMITE5 = _hermite5()
+
+
+@dataclass(frozen=True)
+class Discretisation:
+    """Arrays of the exact engine, indexed by mode slot ``mode + 1``.
+
+    Attributes are numpy arrays consumed by :mod:`study.engine`; ``valid``
+    marks which slots the backlash model uses.
+    """
+
+    h: float
+    m: int  # delay in steps, Td = m h
+    r0: float
+    valid: np.ndarray  # (3,) bool
+    Phi: np.ndarray  # (3, 6, 6)
+    GamH: np.ndarray  # (3, 6, 12) acting on the Hermite data of a, then of b
+    H5: np.ndarray  # (6, 6) Hermite data -> quintic coefficients
+    aff: np.ndarray  # (3, 6)
+    A: np.ndarray  # (3, 6, 6)
+    B: np.ndarray  # (3, 6, 2)
+    c: np.ndarray  # (3, 6)  e r0 + f0
+    Mh: np.ndarray  # (3, 19, 19)  M h
+    K: np.ndarray  # (3,) Taylor degree
+    ng: np.ndarray  # (3,) number of guards
+    G: np.ndarray  # (3, 2, 6)
+    g0: np.ndarray  # (3, 2)
+    target: np.ndarray  # (3, 2) slot of the mode entered
+    reset: np.ndarray  # (3, 2) theta_b on entry, NaN for none
+    GT: np.ndarray  # (3, 2, Kmax + 1, 19) guard rows times (M h)^k / k!
+    PX: np.ndarray  # (3, Kmax + 1, 6, 19) state rows of (M h)^k / k!
+    Ts_row: np.ndarray  # (3, 6)
+    Ts0: np.ndarray  # (3,)
+
+
+def delay_steps(Td: float, h: float) -> int:
+    """Number of steps in the delay; ``h`` must divide ``Td`` (to 1e-9 relative)."""
+    if not (h > 0 and math.isfinite(h)):
+        raise StudyError(f"step h must be positive and finite, got {h}")
+    m = round(Td / h)
+    if m < 1 or abs(m * h - Td) > 1e-9 * Td:
+        raise StudyError(
+            f"step h = {h} s does not divide the delay Td = {Td} s; choose h = Td / n, e.g. {Td / max(1, round(Td / h))}"
+        )
+    return m
+
+
+def _taylor_degree(Mh: np.ndarray, E: np.ndarray) -> int:
+    """Degree after which every term of the series of exp(M h) is below 1e-17 of exp(M h).
+
+    Measured on the actual terms: a norm bound would be very pessimistic here
+    (the stiffness entries k/Jm dwarf the loop's eigenvalues).
+    """
+    scale = float(np.abs(E).max())
+    term = np.eye(Mh.shape[0])
+    for k in range(1, 120):
+        term = term @ Mh / k
+        if float(np.abs(term).max()) < 1e-17 * scale:
+            return k + 2
+    raise StudyError("the step h is too large for the Taylor series of the mode maps; reduce [numerics] h")
+
+
+@lru_cache(maxsize=64)
+def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> Discretisation:
+    p = np.array(params_key, dtype=float)
+    Td = p[6]
+    m = delay_steps(Td, h)
+    mats = mode_matrices(backlash_model, "pi", p)
+    n = N_STATES
+    out = {
+        name: np.zeros(shape)
+        for name, shape in {
+            "Phi": (3, n, n), "GamH": (3, n, 2 * NC), "aff": (3, n), "A": (3, n, n), "B": (3, n, 2),
+            "c": (3, n), "Mh": (3, N_AUG, N_AUG), "G": (3, MAX_GUARDS, n), "g0": (3, MAX_GUARDS),
+            "reset": (3, MAX_GUARDS), "Ts_row": (3, n), "Ts0": (3,),
+        }.items()
+    }
+    valid = np.zeros(3, bool)
+    K = np.zeros(3, np.int64)
+    ng = np.zeros(3, np.int64)
+    target = np.zeros((3, MAX_GUARDS), np.int64)
+    shift = np.diag(np.arange(1.0, NC), 1) / h  # d/dtau of the moving polynomial coefficients
+    ia, ib, ic = n, n + NC, n + 2 * NC
+    rows = {}
+    for mode, mm in mats.items():
+        s = mode + 1
+        valid[s] = True
+        M = np.zeros((N_AUG, N_AUG))
+        M[:n, :n] = mm.A
+        M[:n, ia] = mm.B[:, 0]
+        M[:n, ib] = mm.B[:, 1]
+        M[ia:ib, ia:ib] = shift
+        M[ib:ic, ib:ic] = shift
+        M[:n, ic] = mm.e * r0 + mm.f0
+        E = scipy.linalg.expm(M * h)
+        # a state held constant in this mode (theta_b in contact) stays bit-exact
+        for i in np.flatnonzero(~M.any(axis=1)):
+            E[i] = 0.0
+            E[i, i] = 1.0
+        out["Phi"][s] = E[:n, :n]
+        out["GamH"][s, :, 0:NC] = E[:n, ia:ib] @ HERMITE5
+        out["GamH"][s, :, NC:2 * NC] = E[:n, ib:ic] @ HERMITE5
+        out["aff"][s] = E[:n, ic]
+        out["A"][s], out["B"][s], out["c"][s] = mm.A, mm.B, mm.e * r0 + mm.f0
+        out["Mh"][s] = M * h
+        K[s] = _taylor_degree(M * h, E)
+        out["Ts_row"][s], out["Ts0"][s] = mm.Ts_row, mm.Ts0
+        ng[s] = len(mm.targets)
+        for i, tg in enumerate(mm.targets):
+            out["G"][s, i], out["g0"][s, i] = mm.G[i], mm.g0[i]
+            target[s, i] = tg + 1
+            out["reset"][s, i] = mm.resets[i]
+        rows[s] = M * h
+    Kmax = int(K.max())
+    PX = np.zeros((3, Kmax + 1, n, N_AUG))  # state rows of (M h)^k / k!
+    for s, Mh in rows.items():
+        term = np.eye(N_AUG)
+        for kk in range(K[s] + 1):
+            PX[s, kk] = term[:n]
+            term = term @ Mh / (kk + 1)
+    GT = np.zeros((3, MAX_GUARDS, Kmax + 1, N_AUG))
+    for s, Mh in rows.items():
+        for i in range(ng[s]):
+            row = np.zeros(N_AUG)
+            row[:n] = out["G"][s, i]
+            row[n + 2 * NC] = out["g0"][s, i]
+            for kk in range(K[s] + 1):
+                GT[s, i, kk] = row
+                row = row @ Mh / (kk + 1)
+    return Discretisation(h=h, m=m, r0=r0, valid=valid, K=K, ng=ng, target=target, GT=GT, PX=PX, H5=HERMITE5,
+                          **out)
+
+
+def discretise(params: np.ndarray, backlash_model: str, h: float, r0: float) -> Discretisation:
+    """Exact per-mode maps for a parameter vector (``plant.PARAM_NAMES`` order).
+
+    Cached on its arguments: a population of gain sets shares one result.
+    """
+    return _discretise(tuple(float(v) for v in params), backlash_model, float(h), float(r0))

@@ -1,0 +1,226 @@
+"""The metric accumulator of SPEC section 7, shared by every engine.
+
+An engine hands the load speed ``wl`` over as a piecewise cubic Hermite curve
+(values and one-sided slopes at each node: the grid and every switch);
+:func:`accumulate` adds one piece to an accumulator ``acc`` exactly for that
+curve: the integrals by 4-point Gauss-Legendre quadrature (exact for a cubic
+times time, squared) on pieces split at every zero of the error, the first
+crossings of 10 % and 90 % of ``r0``, the last exit from the 2 % band and the
+peak from the cubic's roots and critical points. :mod:`study.metrics` turns an
+accumulator into the SPEC metrics.
+
+The thresholds of SPEC section 7 are written here once: :data:`BAND` (2 %
+settling band), :data:`RISE_LO` and :data:`RISE_HI` (10 % and 90 %).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+BAND, RISE_LO, RISE_HI = 0.02, 0.1, 0.9  # SPEC section 7, fractions of r0
+
+# accumulator slots
+I_ITAE, I_IAE, I_ISE, I_ITSE, I_WMAX, I_TPEAK, I_T10, I_T90, I_TLAST, I_EEND, I_TDIV = range(11)
+N_ACC = 11
+# engine flags
+DIVERGED, CHATTER, TRUNCATED = 1, 2, 4
+
+GL_X = np.array([-0.8611363115940526, -0.3399810435848563, 0.3399810435848563, 0.8611363115940526])
+GL_W = np.array([0.3478548451374538, 0.6521451548625461, 0.6521451548625461, 0.3478548451374538])
+GL_S = 0.5 + 0.5 * GL_X  # nodes on [0, 1]
+
+
+def _basis(sv):
+    s2, s3 = sv * sv, sv * sv * sv
+    return np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + sv, -2 * s3 + 3 * s2, s3 - s2])
+
+
+GL_B = np.stack([_basis(sv) for sv in GL_S])  # (4 nodes, 4 Hermite basis values)
+
+# reassociation lets LLVM overlap the short dot products and vectorise lane loops (deterministic for
+# one build); no finite-math flags, so NaN tests stay valid. error_model "numpy": a division by zero
+# gives inf/NaN (caught as divergence), never an exception.
+jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy")
+
+
+@jit
+def herm(s, y0, y1, m0, m1):
+    """Cubic Hermite curve on [0, 1] with end values ``y0, y1`` and scaled slopes ``m0, m1``."""
+    s2 = s * s
+    s3 = s2 * s
+    return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * m1
+
+
+@jit
+def _herm_d(s, y0, y1, m0, m1):
+    s2 = s * s
+    return (6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * y1 + (3 * s2 - 2 * s) * m1
+
+
+@jit
+def _herm_root(lo, hi, thr, y0, y1, m0, m1):
+    """Root of the Hermite cubic minus ``thr`` on a monotone bracket [lo, hi]: safeguarded Newton."""
+    flo = herm(lo, y0, y1, m0, m1) - thr
+    x = 0.5 * (lo + hi)
+    for _ in range(80):
+        f = herm(x, y0, y1, m0, m1) - thr
+        if f == 0.0:
+            return x
+        if (f < 0) == (flo < 0):
+            lo, flo = x, f
+        else:
+            hi = x
+        d = _herm_d(x, y0, y1, m0, m1)
+        xn = x - f / d if d != 0.0 else 0.5 * (lo + hi)
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) < 1e-16:
+            return xn
+        x = xn
+        if hi - lo < 1e-16:
+            break
+    return x
+
+
+@jit
+def _integrate(acc, t0, H, u, v, y0, y1, m0, m1, r0):
+    """Gauss-Legendre on the sub-interval [u, v] of a piece where the error keeps its sign."""
+    half = 0.5 * (v - u)
+    mid = 0.5 * (u + v)
+    for i in range(4):
+        s = mid + half * GL_X[i]
+        w = GL_W[i] * half * H
+        t = t0 + s * H
+        e = r0 - herm(s, y0, y1, m0, m1)
+        ae = abs(e)
+        acc[I_ITAE] += w * t * ae
+        acc[I_IAE] += w * ae
+        acc[I_ISE] += w * e * e
+        acc[I_ITSE] += w * t * e * e
+
+
+@jit
+def is_quiet(y0, y1, m0, m1, r0):
+    """A monotone piece with no level of SPEC section 7 between its ends: nothing to locate.
+
+    ``m0, m1`` are the slopes times the piece's length. Such a piece (the common
+    case) only adds its four quadrature terms and may move the peak and the last
+    exit from the band, both at its end.
+    """
+    if not m0 * m1 > 0.0:
+        return False
+    qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
+    qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
+    if qa != 0.0:
+        sv = -qb / (2 * qa)
+        if 0.0 < sv < 1.0 and (qa * sv * sv + qb * sv + m0) * m0 <= 0.0:
+            return False
+    e0 = r0 - y0
+    e1 = r0 - y1
+    band = BAND * r0
+    return (e0 * e1 > 0.0 and (abs(e0) > band) == (abs(e1) > band)
+            and not (y0 < RISE_LO * r0 <= y1) and not (y0 < RISE_HI * r0 <= y1))
+
+
+@jit
+def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
+    """Add one Hermite piece of ``wl`` on [t0, t1] (slopes ``dy0, dy1`` in rad/s^2) to ``acc``."""
+    H = t1 - t0
+    if H <= 0.0:
+        return
+    m0 = H * dy0
+    m1 = H * dy1
+    if is_quiet(y0, y1, m0, m1, r0):
+        if y1 > acc[I_WMAX]:
+            acc[I_WMAX] = y1
+            acc[I_TPEAK] = t1
+        if abs(r0 - y1) > BAND * r0:
+            acc[I_TLAST] = t1
+        for i in range(4):
+            w = GL_W[i] * 0.5 * H
+            t = t0 + GL_S[i] * H
+            e = r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1)
+            ae = abs(e)
+            acc[I_ITAE] += w * t * ae
+            acc[I_IAE] += w * ae
+            acc[I_ISE] += w * e * e
+            acc[I_ITSE] += w * t * e * e
+        return
+    r1, r2 = _critical_points(y0, y1, m0, m1)
+    if r1 >= 1.0:
+        _piece(acc, t0, H, 0.0, 1.0, y0, y1, m0, m1, r0)
+    elif r2 >= 1.0:
+        _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, r1, 1.0, y0, y1, m0, m1, r0)
+    else:
+        _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, r1, r2, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, r2, 1.0, y0, y1, m0, m1, r0)
+
+
+@jit
+def _critical_points(y0, y1, m0, m1):
+    """The cubic's critical points in (0, 1), ascending; 2.0 stands for none."""
+    qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
+    qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
+    qc = m0
+    r1 = 2.0
+    r2 = 2.0
+    if qa != 0.0:
+        disc = qb * qb - 4 * qa * qc
+        if disc > 0:
+            sq = math.sqrt(disc)
+            r1 = (-qb - sq) / (2 * qa)
+            r2 = (-qb + sq) / (2 * qa)
+            if r1 > r2:
+                r1, r2 = r2, r1
+    elif qb != 0.0:
+        r1 = -qc / qb
+    if not (0.0 < r1 < 1.0):
+        r1, r2 = r2, 2.0
+    if not (0.0 < r1 < 1.0):
+        r1 = 2.0
+    if not (0.0 < r2 < 1.0):
+        r2 = 2.0
+    return r1, r2
+
+
+@jit
+def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, r0):
+    """One monotone piece [sa, sb] of the Hermite cubic: extrema, crossings, integrals."""
+    band = BAND * r0
+    ya = herm(sa, y0, y1, m0, m1)
+    yb = herm(sb, y0, y1, m0, m1)
+    if yb > acc[I_WMAX]:
+        acc[I_WMAX] = yb
+        acc[I_TPEAK] = t0 + sb * H
+    thr = RISE_LO * r0
+    if math.isnan(acc[I_T10]) and ya < thr <= yb:
+        acc[I_T10] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1)
+    thr = RISE_HI * r0
+    if math.isnan(acc[I_T90]) and ya < thr <= yb:
+        acc[I_T90] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1)
+    if abs(r0 - yb) > band:
+        acc[I_TLAST] = t0 + sb * H
+    elif abs(r0 - ya) > band:
+        edge = r0 - band if ya < r0 else r0 + band
+        acc[I_TLAST] = t0 + H * _herm_root(sa, sb, edge, y0, y1, m0, m1)
+    if (r0 - ya) * (r0 - yb) < 0.0:
+        sr = _herm_root(sa, sb, r0, y0, y1, m0, m1)
+        _integrate(acc, t0, H, sa, sr, y0, y1, m0, m1, r0)
+        _integrate(acc, t0, H, sr, sb, y0, y1, m0, m1, r0)
+    else:
+        _integrate(acc, t0, H, sa, sb, y0, y1, m0, m1, r0)
+
+
+@jit
+def acc_init(acc):
+    """An empty accumulator: integrals 0, crossings unset (NaN), peak at the start (0 at t = 0)."""
+    acc[:] = 0.0
+    acc[I_T10] = np.nan
+    acc[I_T90] = np.nan
+    acc[I_TLAST] = np.nan
+    acc[I_TDIV] = np.nan
