@@ -2,7 +2,8 @@
 
 1. One full Table-2 GA run (Haupt reading, pi, physical backlash 1 deg, 5 s):
    wall time, simulations, the time spent inside the batched evaluation, and
-   the GA's own overhead as a share of it.
+   the GA's own overhead as a share of it; the same seeds on the kernel as it
+   was before issue 8 (``bench/baseline``), in the same run, for the ratio.
 2. A 50-seed campaign of one variant on 2 worker processes (a fresh folder):
    wall time and runs per minute.
 
@@ -20,10 +21,14 @@ from pathlib import Path
 
 import pandas as pd
 
-import study
-from study.campaign import run_campaign
-from study.ga import GASettings, run_ga
-from study.objective import CachedObjective, Problem
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from baseline import V1Engine  # noqa: E402
+
+import study  # noqa: E402
+from study.campaign import run_campaign  # noqa: E402
+from study.ga import GASettings, run_ga  # noqa: E402
+from study.objective import CachedObjective  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,19 +46,24 @@ class TimedObjective(CachedObjective):
             self.t_eval += time.perf_counter() - t0
 
 
+def ga_runs(model, sc, settings, engine):
+    """Median over seeds 0-2 of (wall, time in evaluation, simulations) and the best J of seed 0."""
+    run_ga(TimedObjective(model, sc, engine=engine), GASettings.from_model(model, population=4, generations=1), 0)
+    runs = []
+    for seed in (0, 1, 2):
+        f = TimedObjective(model, sc, engine=engine)
+        res = run_ga(f, settings, seed)
+        runs.append((res.wall_s, f.t_eval, res.n_simulations, res.objective))
+    med = [sorted(r[i] for r in runs)[1] for i in range(3)]
+    return (*med, runs[0][3])
+
+
 def main():
     model = study.load_model()
     settings = GASettings.from_model(model)
-    problem = Problem.from_model(model, variant="pi")
-    run_ga(TimedObjective(problem), GASettings.from_model(model, population=4, generations=1), 0)  # compile
-    runs = []
-    for seed in (0, 1, 2):
-        f = TimedObjective(problem)
-        res = run_ga(f, settings, seed)
-        runs.append((res.wall_s, f.t_eval, res.n_simulations))
-    wall = sorted(r[0] for r in runs)[1]
-    t_eval = sorted(r[1] for r in runs)[1]
-    n_sim = sorted(r[2] for r in runs)[1]
+    sc = study.Scenario.from_model(model, variant="pi")
+    wall, t_eval, n_sim, j0 = ga_runs(model, sc, settings, "exact")
+    wall_v1, t_eval_v1, n_sim_v1, j0_v1 = ga_runs(model, sc, settings, V1Engine)
     overhead = (wall - t_eval) / t_eval
 
     seeds = int(os.environ.get("BENCH_CAMPAIGN_SEEDS", "50"))
@@ -66,6 +76,7 @@ def main():
         shutil.rmtree(out, ignore_errors=True)
     rows = [
         ("GA run (Table 2, haupt), wall", wall, n_sim),
+        ("GA run on the kernel before issue 8, wall", wall_v1, n_sim_v1),
         ("  of which batched evaluation", t_eval, n_sim),
         ("  per simulation inside the GA", t_eval / n_sim, 1),
         ("  GA overhead / evaluation", overhead, None),
@@ -81,6 +92,8 @@ def main():
     print("| GA and campaign | value | simulations |")
     print("|---|---|---|")
     print(f"| one Table-2 GA run (median of 3 seeds) | {wall:.2f} s | {n_sim} |")
+    print(f"| the same on the kernel before issue 8 | {wall_v1:.2f} s ({wall_v1 / wall:.2f}x today's) | {n_sim_v1} |")
+    print(f"| best J of seed 0, today / before | {j0:.6g} / {j0_v1:.6g} | |")
     print(f"| time in batched evaluation | {t_eval:.2f} s | {n_sim} |")
     print(f"| per simulation inside the GA | {t_eval / n_sim * 1e3:.3f} ms | |")
     print(f"| GA's own overhead | {overhead * 100:.1f} % of evaluation | |")

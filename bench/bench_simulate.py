@@ -1,11 +1,16 @@
-"""Speed and accuracy of the simulation engines, measured in one run (``make bench``).
+"""Speed, accuracy and memory of the simulation engines, measured in one run (``make bench``).
 
-Workload (issue 2): variant ``pi``, physical backlash of 1 degree (total play),
-5 s, the paper's gains; and a population of 40 gain sets drawn uniformly
-within +-30 % of them. Every engine is timed here, in the same run, on the
-same machine; the ratios are the part to trust (a shared core moves absolute
-times by tens of percent). Accuracy is the relative ITAE error against the
-solve_ivp oracle of the tests (DOP853, method of steps, exact events).
+Workload (issue 8): variant ``pi``, physical backlash of 1 degree (total play),
+5 s, the paper's gains; and populations of 40 and 1000 gain sets drawn
+uniformly within +-30 % of them. Every engine is timed here, in the same run:
+the solve_ivp oracle of the tests, the kernel as it was before issue 8
+(``bench/baseline``, frozen), today's exact engine and the CasADi cross-check.
+A shared core moves absolute times by tens of percent; the ratios are the part
+to trust. Accuracy is the relative ITAE error against the oracle.
+
+Also measured: the peak memory of ``simulate --json`` at 5 s and at 2000 s
+(the delay register is a ring of ``m + 2`` entries, so it should not grow), and
+the start-up of the command line.
 
 Writes ``bench/results/simulate.csv`` and prints a Markdown table.
 """
@@ -13,6 +18,7 @@ Writes ``bench/results/simulate.csv`` and prints a Markdown table.
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -22,17 +28,22 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
 
 import study  # noqa: E402
-from study import engine, linear, plant, simulation  # noqa: E402
+from study.accumulator import I_ITAE  # noqa: E402
+from study.engine import ExactEngine  # noqa: E402
 
 VARIANT, BM, HORIZON = "pi", "physical", 5.0
-N_POP = 40
-FLOPS_PER_STEP = 145  # the Phi x + Gamma U map and the register (PERFORMANCE-NOTES)
+# multiply-adds of one fast step of the exact map for pi (study/kernel.py): state map 6 x 12, slope 6 x 8,
+# register 3 x 6 + 2, one guard 4 x 6, metric quadrature about 24; two flops each
+FLOPS_PER_STEP = 2 * (72 + 48 + 20 + 24 + 24)
+SUSTAINED_FLOPS = 10e9  # a sustained SIMD rate of one core (the flop limit's convention of the issue)
 
 
 def timeit(fn, repeat=7, number=1):
     ts = []
+    out = None
     for _ in range(repeat):
         t0 = time.perf_counter()
         for _ in range(number):
@@ -41,121 +52,117 @@ def timeit(fn, repeat=7, number=1):
     return float(np.median(ts)), out
 
 
-def python_control_response(model, gains, alpha, pade_order=5):
-    """python-control's ``input_output_response`` on the CasADi model, delay by Pade.
+def peak_rss_mb(args) -> float:
+    """Peak resident memory (MB) of one command-line run in a fresh process."""
+    code = ("import resource, sys; from study.cli import main; rc = main(sys.argv[1:]); "
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)")
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=ROOT)
+    return float(r.stderr.strip().splitlines()[-1]) / 1024.0
 
-    The mode is chosen from the state inside the right-hand side (no events:
-    python-control has none), which is what a user of ``nlsys`` would write.
-    """
-    import casadi as ca
-    import control as ct
 
-    L = plant.symbolic_loop(BM, VARIANT)
-    p = plant.param_vector(model.plant, alpha)
-    Ca, Da, Cb, Db, _ = plant.controller_rows(BM, VARIANT, p, np.asarray(gains)[None, :])
-    f = {m: ca.Function(f"f{m + 1}", [L.x, L.U, L.r, L.p], [L.f[m]]) for m in L.modes}
-    Ap, Bp, Cp, Dp = linear._pade_ss(model.plant.Td, pade_order)
-    npd = Ap.shape[0]
-    k, c = model.plant.k, model.plant.b
-
-    def rhs(t, z, u, params):
-        x = z[:6]
-        pa, pb = z[6:6 + npd], z[6 + npd:]
-        a = Ca[0] @ x + Da[0] * u[0]
-        b = Cb[0] @ x + Db[0] * u[0]
-        U = np.array([(Cp @ pa)[0] + Dp[0, 0] * a, (Cp @ pb)[0] + Dp[0, 0] * b])
-        v = x[0] - x[1] + (k / c) * (x[2] - x[3])
-        mode = 1 if (x[3] >= alpha and v >= 0) else (-1 if (x[3] <= -alpha and v <= 0) else 0)
-        dx = np.array(f[mode](x, U, u[0], p)).ravel()
-        return np.concatenate([dx, Ap @ pa + Bp[:, 0] * a, Ap @ pb + Bp[:, 0] * b])
-
-    sys_ = ct.nlsys(rhs, None, inputs=1, outputs=None, states=6 + 2 * npd)
-    t = np.linspace(0, HORIZON, int(HORIZON / 5e-4) + 1)
-    resp = ct.input_output_response(sys_, t, np.ones_like(t), X0=np.zeros(6 + 2 * npd),
-                                    solve_ivp_method="RK45", solve_ivp_kwargs={"rtol": 1e-9, "atol": 1e-12})
-    wl = resp.states[1]
-    # metrics on the output grid with slopes from the same right-hand side
-    dwl = np.array([rhs(ti, resp.states[:, i], [1.0], None)[1] for i, ti in enumerate(t)])
-    return study.metrics.step_metrics(t, wl, dwl, 1.0)
+def startup_s(args, repeat=3) -> float:
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "study", *args], capture_output=True, cwd=ROOT)
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
 
 
 def main():
+    from baseline import ITAE as ITAE_V1
+    from baseline import evaluate_v1
+    from oracle import simulate_oracle
+
     model = study.load_model()
     gains = np.array(model.published_gains)
     alpha = study.alpha_rad(model.backlash_deg)
     rng = np.random.default_rng(2024)
-    G = gains * rng.uniform(0.7, 1.3, size=(N_POP, 4))
-    h = model.numerics.h
-    n_steps = int(round(HORIZON / h))
+    G40 = gains * rng.uniform(0.7, 1.3, size=(40, 4))
+    G1000 = gains * rng.uniform(0.7, 1.3, size=(1000, 4))
+    sc = study.Scenario.from_model(model, variant=VARIANT, backlash_model=BM, horizon=HORIZON)
+    n_steps = int(round(HORIZON / model.numerics.h))
     rows = []
-
-    from oracle import simulate_oracle
 
     params = model.plant.as_dict()
     print("oracle (scipy DOP853, method of steps, exact events) ...", flush=True)
-    t_or, ref = timeit(lambda: simulate_oracle(params, VARIANT, tuple(gains), BM, alpha, HORIZON), repeat=2)
+    t_or, ref = timeit(lambda: simulate_oracle(params, VARIANT, tuple(gains), BM, alpha, HORIZON), repeat=1)
     itae_ref = ref.metrics["itae"]
-    print("oracle on the population (accuracy of the batched path) ...", flush=True)
     pop_ref = np.array([simulate_oracle(params, VARIANT, tuple(g), BM, alpha, HORIZON).metrics["itae"] or np.nan
-                        for g in G[:8]])
+                        for g in G40[:8]])
 
-    study.simulate(model, VARIANT, gains, BM)  # compile
-    t_sim, r = timeit(lambda: study.simulate(model, VARIANT, gains, BM), repeat=15)
-    sc = simulation._scenario(model, VARIANT, BM, None, HORIZON, None, "total")
-    args, (Ca, Da, Cb, Db), _ = simulation._run(model, sc, gains[None, :], False)
-    acc, fl, ns = np.zeros((1, engine.N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
-    t_kern, _ = timeit(lambda: engine.run_population(*args, Ca, Da, Cb, Db, model.plant.Tc, acc, fl, ns), repeat=15)
-    t_pop, df = timeit(lambda: study.evaluate(model, VARIANT, G, BM), repeat=7)
-    err_pop = np.nanmax(np.abs(df["itae"].to_numpy()[:8] / pop_ref - 1))
-    err = abs(r.metrics["itae"] / itae_ref - 1)
+    def rel(a, b):
+        return float(np.nanmax(np.abs(np.asarray(a) / np.asarray(b) - 1)))
+
+    print("exact engine and the kernel before issue 8 ...", flush=True)
+    study.simulate(model, scenario=sc)  # compile / load the caches
+    evaluate_v1(model, VARIANT, G40[:2], BM, alpha, HORIZON)
+    t_v1, (a1, _, n1) = timeit(lambda: evaluate_v1(model, VARIANT, gains[None, :], BM, alpha, HORIZON), repeat=15)
+    t_v1_40, (a40, _, _) = timeit(lambda: evaluate_v1(model, VARIANT, G40, BM, alpha, HORIZON), repeat=7)
+    t_v1_1000, _ = timeit(lambda: evaluate_v1(model, VARIANT, G1000, BM, alpha, HORIZON), repeat=2)
+    t_json, r_json = timeit(lambda: study.simulate(model, scenario=sc, trajectory=False), repeat=15)
+    t_traj, r_traj = timeit(lambda: study.simulate(model, scenario=sc), repeat=15)
+    t_kern, (acc, _, _) = timeit(lambda: ExactEngine.run_many(model, sc, gains[None, :]), repeat=15)
+    t_40, df40 = timeit(lambda: study.evaluate(model, gains=G40, scenario=sc), repeat=7)
+    t_1000, df1000 = timeit(lambda: study.evaluate(model, gains=G1000, scenario=sc), repeat=2)
+    err = abs(r_json.metrics["itae"] / itae_ref - 1)
+    err40 = rel(df40["itae"].to_numpy()[:8], pop_ref)
     rows += [
-        ("exact engine: simulate() incl. Python, trajectory kept", t_sim, err, r.metrics["n_switches"]),
-        ("exact engine: compiled kernel alone, one gain set", t_kern, err, r.metrics["n_switches"]),
-        (f"exact engine: evaluate() on {N_POP} gain sets, per simulation", t_pop / N_POP, err_pop,
-         float(df["n_switches"].mean())),
+        ("before issue 8: kernel, one gain set", t_v1, abs(a1[0, ITAE_V1] / itae_ref - 1), t_v1),
+        ("before issue 8: population of 40, per simulation", t_v1_40 / 40, rel(a40[:8, ITAE_V1], pop_ref), t_v1_40 / 40),
+        ("before issue 8: population of 1000, per simulation", t_v1_1000 / 1000, None, t_v1_1000 / 1000),
+        ("exact: simulate(), metrics only (incl. Python)", t_json, err, t_v1),
+        ("exact: simulate(), trajectory kept (incl. Python)", t_traj, abs(r_traj.metrics["itae"] / itae_ref - 1), t_v1),
+        ("exact: kernel alone, one gain set", t_kern, abs(acc[0, I_ITAE] / itae_ref - 1), t_v1),
+        ("exact: evaluate() on 40 gain sets, per simulation", t_40 / 40, err40, t_v1_40 / 40),
+        ("exact: evaluate() on 1000 gain sets, per simulation", t_1000 / 1000, None, t_v1_1000 / 1000),
     ]
-
     try:
-        from study.casadi_engine import simulate_casadi
-
         print("CasADi integrator with events ...", flush=True)
-        t_ca, rc = timeit(lambda: simulate_casadi(model, VARIANT, gains, BM), repeat=3)
-        rows.append(("CasADi integrator (erk, events, Pade(5))", t_ca, abs(rc.metrics["itae"] / itae_ref - 1),
-                     rc.metrics["n_switches"]))
+        t_ca, rc = timeit(lambda: study.simulate(model, scenario=sc, engine="casadi"), repeat=3)
+        rows.append(("casadi: erk, events, Pade(5)", t_ca, abs(rc.metrics["itae"] / itae_ref - 1), t_v1))
     except ImportError as exc:  # pragma: no cover
         print(f"CasADi engine unavailable: {exc}")
+    rows.append(("scipy solve_ivp oracle (DOP853 rtol 1e-12, method of steps, events)", t_or, 0.0, t_v1))
 
-    print("python-control input_output_response ...", flush=True)
-    t_pc, mpc = timeit(lambda: python_control_response(model, gains, alpha), repeat=1)
-    rows.append(("python-control nlsys + input_output_response, Pade(5), RK45 rtol 1e-9", t_pc,
-                 abs(mpc["itae"] / itae_ref - 1), None))
-    rows.append(("scipy solve_ivp oracle (DOP853 rtol 1e-12, method of steps, events)", t_or, 0.0,
-                 len(ref.switch_times)))
+    df = pd.DataFrame(rows, columns=["engine", "time_per_sim_s", "rel_itae_error", "baseline_s"])
+    df["ratio_to_oracle"] = t_or / df["time_per_sim_s"]
+    df["speedup_vs_before"] = df["baseline_s"] / df["time_per_sim_s"]
+    flop_limit_s = FLOPS_PER_STEP * n_steps / SUSTAINED_FLOPS
+    df["gflops"] = FLOPS_PER_STEP * n_steps / df["time_per_sim_s"] / 1e9
+    df["x_flop_limit"] = df["time_per_sim_s"] / flop_limit_s
 
-    df_out = pd.DataFrame(rows, columns=["engine", "time_per_sim_s", "rel_itae_error", "n_switches"])
-    df_out["speedup_vs_oracle"] = t_or / df_out["time_per_sim_s"]
-    df_out["ratio_to_exact_single"] = df_out["time_per_sim_s"] / t_sim
+    print("memory and start-up of the command line ...", flush=True)
+    base = ["simulate", "--variant", VARIANT, "--backlash-model", BM, "--json"]
+    mem5 = peak_rss_mb(base + ["--horizon", "5"])
+    mem2000 = peak_rss_mb(base + ["--horizon", "2000"])
+    t_help = startup_s(["--help"])
+    t_cli = startup_s(base)
+
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".simulate.csv.tmp"
-    df_out.to_csv(tmp, index=False)
+    df.to_csv(tmp, index=False)
     os.replace(tmp, out / "simulate.csv")
 
-    flop_limit = FLOPS_PER_STEP * n_steps / 1e10  # at ~10 GFlop/s on one core
     print()
-    print(f"workload: {VARIANT}, {BM} backlash 1 deg, {HORIZON} s, h = {h * 1e3} ms ({n_steps} steps); "
-          f"oracle ITAE {itae_ref:.10f}, {len(ref.switch_times)} switches")
+    print(f"workload: {VARIANT}, {BM} backlash 1 deg, {HORIZON} s, h = {model.numerics.h * 1e3} ms ({n_steps} steps); "
+          f"oracle ITAE {itae_ref:.10f}, {len(ref.switch_times)} switches; population of 40: "
+          f"{df40['n_switches'].mean():.1f} switches on average")
     print()
-    print("| engine | time per simulation | rel. ITAE error vs oracle | switches | speed-up vs oracle |")
-    print("|---|---|---|---|---|")
-    for _, row in df_out.iterrows():
-        ns_txt = "" if row.n_switches is None or pd.isna(row.n_switches) else f"{row.n_switches:g}"
-        print(f"| {row.engine} | {row.time_per_sim_s * 1e3:.3f} ms | {row.rel_itae_error:.1e} | {ns_txt} | "
-              f"{row.speedup_vs_oracle:,.0f}x |")
+    print("| engine | time per simulation | rel. ITAE error vs oracle | speed-up vs oracle | vs before issue 8 | "
+          "GFlop/s | x flop limit |")
+    print("|---|---|---|---|---|---|---|")
+    for _, r in df.iterrows():
+        e = "" if r.rel_itae_error is None or pd.isna(r.rel_itae_error) else f"{r.rel_itae_error:.1e}"
+        print(f"| {r.engine} | {r.time_per_sim_s * 1e3:.3f} ms | {e} | {r.ratio_to_oracle:,.0f}x | "
+              f"{r.speedup_vs_before:.2f}x | {r.gflops:.2f} | {r.x_flop_limit:.0f}x |")
     print()
-    print(f"flop limit of the exact map: about {FLOPS_PER_STEP} flops x {n_steps} steps = "
-          f"{flop_limit * 1e3:.2f} ms at 10 GFlop/s; the kernel runs at "
-          f"{t_kern / flop_limit:.0f}x that limit, the population at {t_pop / N_POP / flop_limit:.0f}x.")
+    print(f"flop limit of the exact map: {FLOPS_PER_STEP} flops x {n_steps} steps at "
+          f"{SUSTAINED_FLOPS / 1e9:.0f} GFlop/s = {flop_limit_s * 1e3:.3f} ms a simulation")
+    print(f"peak memory of simulate --json: {mem5:.0f} MB at 5 s, {mem2000:.0f} MB at 2000 s "
+          f"(+{mem2000 - mem5:.0f} MB)")
+    print(f"start-up: --help {t_help:.2f} s, simulate --json {t_cli:.2f} s (warm numba cache)")
 
 
 if __name__ == "__main__":

@@ -44,9 +44,12 @@ GL_B = np.stack([_basis(sv) for sv in GL_S])  # (4 nodes, 4 Hermite basis values
 # one build); no finite-math flags, so NaN tests stay valid. error_model "numpy": a division by zero
 # gives inf/NaN (caught as divergence), never an exception.
 jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy")
+# small pieces that SIMD loops of other modules call: inlined in numba's IR, because a function loaded
+# from numba's cache is object code that LLVM can neither inline nor vectorise through
+jit_inline = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", inline="always")
 
 
-@jit
+@jit_inline
 def herm(s, y0, y1, m0, m1):
     """Cubic Hermite curve on [0, 1] with end values ``y0, y1`` and scaled slopes ``m0, m1``."""
     s2 = s * s
@@ -102,7 +105,7 @@ def _integrate(acc, t0, H, u, v, y0, y1, m0, m1, r0):
         acc[I_ITSE] += w * t * e * e
 
 
-@jit
+@jit_inline
 def is_quiet(y0, y1, m0, m1, r0):
     """A monotone piece with no level of SPEC section 7 between its ends: nothing to locate.
 
@@ -125,30 +128,40 @@ def is_quiet(y0, y1, m0, m1, r0):
             and not (y0 < RISE_LO * r0 <= y1) and not (y0 < RISE_HI * r0 <= y1))
 
 
-@jit
+@jit_inline
 def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
-    """Add one Hermite piece of ``wl`` on [t0, t1] (slopes ``dy0, dy1`` in rad/s^2) to ``acc``."""
+    """Add one Hermite piece of ``wl`` on [t0, t1] (slopes ``dy0, dy1`` in rad/s^2) to ``acc``.
+
+    Inlined into the engines' step loops for the common quiet piece; the rest
+    goes to :func:`_accumulate_split`.
+    """
     H = t1 - t0
     if H <= 0.0:
         return
     m0 = H * dy0
     m1 = H * dy1
-    if is_quiet(y0, y1, m0, m1, r0):
-        if y1 > acc[I_WMAX]:
-            acc[I_WMAX] = y1
-            acc[I_TPEAK] = t1
-        if abs(r0 - y1) > BAND * r0:
-            acc[I_TLAST] = t1
-        for i in range(4):
-            w = GL_W[i] * 0.5 * H
-            t = t0 + GL_S[i] * H
-            e = r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1)
-            ae = abs(e)
-            acc[I_ITAE] += w * t * ae
-            acc[I_IAE] += w * ae
-            acc[I_ISE] += w * e * e
-            acc[I_ITSE] += w * t * e * e
+    if not is_quiet(y0, y1, m0, m1, r0):
+        _accumulate_split(acc, t0, H, y0, y1, m0, m1, r0)
         return
+    if y1 > acc[I_WMAX]:
+        acc[I_WMAX] = y1
+        acc[I_TPEAK] = t1
+    if abs(r0 - y1) > BAND * r0:
+        acc[I_TLAST] = t1
+    for i in range(4):
+        w = GL_W[i] * 0.5 * H
+        t = t0 + GL_S[i] * H
+        e = r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1)
+        ae = abs(e)
+        acc[I_ITAE] += w * t * ae
+        acc[I_IAE] += w * ae
+        acc[I_ISE] += w * e * e
+        acc[I_ITSE] += w * t * e * e
+
+
+@jit
+def _accumulate_split(acc, t0, H, y0, y1, m0, m1, r0):
+    """A piece with a critical point or a level inside: split it into monotone parts."""
     r1, r2 = _critical_points(y0, y1, m0, m1)
     if r1 >= 1.0:
         _piece(acc, t0, H, 0.0, 1.0, y0, y1, m0, m1, r0)

@@ -78,8 +78,6 @@ class Discretisation:
     g0: np.ndarray  # (3, 2)
     target: np.ndarray  # (3, 2) slot of the mode entered
     reset: np.ndarray  # (3, 2) theta_b on entry, NaN for none
-    GT: np.ndarray  # (3, 2, Kmax + 1, 19) guard rows times (M h)^k / k!
-    PX: np.ndarray  # (3, Kmax + 1, 6, 19) state rows of (M h)^k / k!
     Ts_row: np.ndarray  # (3, 6)
     Ts0: np.ndarray  # (3,)
 
@@ -184,24 +182,7 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
             out["reset"][s, i] = mm.resets[i]
         rows[s] = M * h
     _share_contact(out, K, ng, target, rows)
-    Kmax = int(K.max())
-    PX = np.zeros((3, Kmax + 1, n, N_AUG))  # state rows of (M h)^k / k!
-    for s, Mh in rows.items():
-        term = np.eye(N_AUG)
-        for kk in range(K[s] + 1):
-            PX[s, kk] = term[:n]
-            term = term @ Mh / (kk + 1)
-    GT = np.zeros((3, MAX_GUARDS, Kmax + 1, N_AUG))
-    for s, Mh in rows.items():
-        for i in range(ng[s]):
-            row = np.zeros(N_AUG)
-            row[:n] = out["G"][s, i]
-            row[n + 2 * NC] = out["g0"][s, i]
-            for kk in range(K[s] + 1):
-                GT[s, i, kk] = row
-                row = row @ Mh / (kk + 1)
-    return Discretisation(h=h, m=m, r0=r0, K=K, ng=ng, target=target, GT=GT, PX=PX, H5=HERMITE5,
-                          **out)
+    return Discretisation(h=h, m=m, r0=r0, K=K, ng=ng, target=target, H5=HERMITE5, **out)
 
 
 def discretise(params: np.ndarray, backlash_model: str, h: float, r0: float) -> Discretisation:

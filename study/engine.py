@@ -10,8 +10,8 @@ parameters) is done once, in :mod:`study.simulation`, for every engine.
 name      engine
 ========  ====================================================================
 exact     the default: exact per-mode maps (:mod:`study.discretise`), every
-          switch located in its step, the delay exact; many gain sets at once
-          as SIMD lanes (:mod:`study.kernel`)
+          switch located in its step, the delay exact (:mod:`study.kernel`);
+          a population in one compiled call
 casadi    the cross-check: CasADi's integrator with zero-crossing events,
           delay by Pade (:mod:`study.casadi_engine`); one gain set at a time
 ========  ====================================================================
@@ -32,8 +32,6 @@ from .errors import StudyError
 from .plant import controller_rows, param_vector
 
 ENGINE_NAMES = ("exact", "casadi")
-CHUNK = 64  # lanes advanced together at most: a chunk's state stays in the L2 cache
-LANE_BLOCK = 16  # a chunk's width is a multiple of this (SIMD width x unroll): no scalar remainder loop
 MAX_STEPS = 10**8  # steps of one simulation (memory stays constant without a trajectory)
 MAX_TRAJECTORY_POINTS = 5 * 10**6  # a kept trajectory costs about 100 bytes a point
 
@@ -57,8 +55,14 @@ class Trace:
     extra: dict = field(default_factory=dict)
 
 
-def get_engine(name: str):
-    """The engine module registered under ``name`` (``exact`` or ``casadi``)."""
+def get_engine(name):
+    """The engine registered under ``name`` (``exact`` or ``casadi``), or ``name`` itself if it is an engine.
+
+    An engine is any object with ``name``, ``run_one(model, scenario, gains, trajectory)``
+    and ``run_many(model, scenario, G)`` (the bench passes the kernel as it was before issue 8).
+    """
+    if not isinstance(name, str) and hasattr(name, "run_many"):
+        return name
     if name == "exact":
         return ExactEngine
     if name == "casadi":
@@ -71,10 +75,8 @@ def get_engine(name: str):
 @lru_cache(maxsize=64)
 def _maps(params_key: tuple, dynamics: str, h: float, r0: float):
     D = discretise(np.array(params_key), dynamics, h, r0)
-    MapC, MapP = (np.ascontiguousarray(np.hstack([D.Phi[s], D.GamH[s]])) for s in (kernel.CONTACT, kernel.PLAY))
-    DerC, DerP = (np.ascontiguousarray(np.hstack([D.A[s], D.B[s]])) for s in (kernel.CONTACT, kernel.PLAY))
-    return D, kernel.Maps(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.PX, D.K, D.ng, D.G, D.g0, D.target, D.reset,
-                          D.GT, D.Ts_row, D.Ts0, D.H5, MapC, MapP, DerC, DerP)
+    return D, kernel.Maps(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.Ts_row,
+                          D.Ts0, D.H5)
 
 
 def _setup(model, scenario):
@@ -94,24 +96,15 @@ def _setup(model, scenario):
     return p, D, M, settings
 
 
-def _rows(scenario, p, D, G, n_chunks, width):
-    """Controller rows of gain sets G (n, 4), chunk-major and lanes last: (n_chunks, ..., width)."""
+def _rows(scenario, p, D, G) -> kernel.Rows:
+    """Controller rows of gain sets G (n, 4), one row each, with their curvature rows per mode slot."""
     Ca, Da, Cb, Db, _ = controller_rows(scenario.dynamics, scenario.variant, p, G)
-    n = G.shape[0]
-    pad = n_chunks * width - n
-
-    def lanes(a):  # (n, ...) -> (n_chunks, ..., width); padding lanes have zero gains
-        a = np.concatenate([a, np.zeros((pad,) + a.shape[1:])]) if pad else a
-        a = a.reshape((n_chunks, width) + a.shape[1:])
-        return np.ascontiguousarray(np.moveaxis(a, 1, -1))
-
-    CaA = np.einsum("nj,sji->nsi", Ca, D.A)  # curvature rows Ca A[s], per mode slot
+    CaA = np.einsum("nj,sji->nsi", Ca, D.A)  # Ca A[s]
     CbA = np.einsum("nj,sji->nsi", Cb, D.A)
-    CaB = np.einsum("nj,sjk->nsk", Ca, D.B)
+    CaB = np.einsum("nj,sjk->nsk", Ca, D.B)  # Ca B[s]
     CbB = np.einsum("nj,sjk->nsk", Cb, D.B)
     r0 = scenario.r0
-    return kernel.Rows(lanes(Ca), lanes(Cb), lanes(Da * r0), lanes(Db * r0), lanes(CaA), lanes(CbA), lanes(CaB),
-                       lanes(CbB))
+    return kernel.Rows(*(np.ascontiguousarray(a) for a in (Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB)))
 
 
 class ExactEngine:
@@ -124,50 +117,38 @@ class ExactEngine:
         """Accumulators (n, N_ACC), flags and switch counts of gain sets G (n, 4), no trajectories."""
         n = G.shape[0]
         p, D, M, S = _setup(model, scenario)
-        n_chunks = _ceil_div(n, CHUNK)
-        width = _ceil_to(_ceil_div(n, n_chunks), LANE_BLOCK)
-        Rw = _rows(scenario, p, D, G, n_chunks, width)
-        acc = np.zeros((n_chunks, N_ACC, width))
-        flags = np.zeros((n_chunks, width), np.int64)
-        nsw = np.zeros((n_chunks, width), np.int64)
-        kernel.run_population(M, S, Rw, acc, flags, nsw)
-        acc = np.moveaxis(acc, 2, 1).reshape(-1, N_ACC)[:n]
-        return acc, flags.reshape(-1)[:n], nsw.reshape(-1)[:n]
+        acc = np.zeros((n, N_ACC))
+        flags = np.zeros(n, np.int64)
+        nsw = np.zeros(n, np.int64)
+        kernel.run_population(M, S, _rows(scenario, p, D, G), acc, flags, nsw)
+        return acc, flags, nsw
 
     @staticmethod
     def run_one(model, scenario, gains: np.ndarray, trajectory: bool = True) -> Trace:
         """One gain set (4,), with its trajectory at the grid and at every switch when ``trajectory``."""
         p, D, M, S = _setup(model, scenario)
-        Rw = _rows(scenario, p, D, gains[None, :], 1, 1)
-        R1 = kernel.Rows(*(a[0] for a in Rw))
+        Rw = _rows(scenario, p, D, gains[None, :])
+        lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
         if not trajectory:
-            acc = np.zeros((N_ACC, 1))
-            flags, nsw, _ = kernel.run_chunk(M, S, R1, acc, _record(0, 0))
-            return Trace(acc[:, 0].copy(), int(flags[0]), int(nsw[0]))
+            acc = np.zeros(N_ACC)
+            flags, nsw, _ = kernel.run_lane(M, S, Rw, 0, lane, acc, _record(0, 0))
+            return Trace(acc, int(flags), int(nsw))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
             raise StudyError(f"a trajectory of {S.n_steps:.3g} steps is above the limit of {MAX_TRAJECTORY_POINTS:.0e} "
                              "points; shorten --horizon, or ask for the metrics only (--json without --csv/--plot)")
         extra = 2 * S.n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
         while True:
             rec = _record(S.n_steps + 1 + extra, extra)
-            acc = np.zeros((N_ACC, 1))
-            flags, nsw, nrec = kernel.run_chunk(M, S, R1, acc, rec)
-            if not (flags[0] & TRUNCATED or nsw[0] > extra) or extra > 10**8:
+            acc = np.zeros(N_ACC)
+            flags, nsw, nrec = kernel.run_lane(M, S, Rw, 0, lane, acc, rec)
+            if not (flags & TRUNCATED or nsw > extra) or extra > 10**8:
                 break
             extra *= 8
-        ns = min(int(nsw[0]), extra)
+        ns = min(int(nsw), extra)
         signals = {"t": rec.t[:nrec].copy(), "x": rec.x[:nrec].copy(), "mode": rec.mode[:nrec].copy(),
                    "Ts": rec.Ts[:nrec].copy(), "Tm": rec.Tm[:nrec].copy(), "u": rec.u[:nrec].copy()}
-        return Trace(acc[:, 0].copy(), int(flags[0]) & ~TRUNCATED, int(nsw[0]), signals, rec.sw_t[:ns].copy(),
-                     rec.sw_mode[:ns].copy(), {"h_s": model.numerics.h})
-
-
-def _ceil_div(a: int, b: int) -> int:
-    return -(-a // b)
-
-
-def _ceil_to(a: int, b: int) -> int:
-    return _ceil_div(a, b) * b
+        return Trace(acc, int(flags) & ~TRUNCATED, int(nsw), signals, rec.sw_t[:ns].copy(), rec.sw_mode[:ns].copy(),
+                     {"h_s": model.numerics.h})
 
 
 def _record(n: int, n_sw: int) -> kernel.Record:

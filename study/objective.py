@@ -78,6 +78,7 @@ class CachedObjective:
     model: Model
     scenario: Scenario
     objective: Objective = None
+    engine: object = "exact"
     cache: dict = field(default_factory=dict)
     n_simulations: int = 0
     n_chattering: int = 0
@@ -107,7 +108,7 @@ class CachedObjective:
                 self.cache[keys[i]] = (float(self.objective.penalty_unstable), dict(UNSTABLE_RECORD))
             sim = idx[lin_ok]
             if sim.size:
-                df = evaluate(self.model, gains=G[sim], scenario=self.scenario)
+                df = evaluate(self.model, gains=G[sim], scenario=self.scenario, engine=self.engine)
                 J = self.objective(df)
                 recs = df[list(RECORD)].to_dict("records")
                 for i, j, rec in zip(sim, J, recs):

@@ -204,7 +204,7 @@ def simulate(model: Model | str | None = None, variant: str | None = None, gains
 def evaluate(model: Model | str | None = None, variant: str | None = None, gains=None,
              backlash_model: str | None = None, backlash_deg: float | None = None, horizon: float | None = None,
              r0: float | None = None, play: str | None = None, *, scenario: Scenario | None = None,
-             engine: str = "exact") -> pd.DataFrame:
+             engine="exact") -> pd.DataFrame:
     """Metrics of many gain sets in one call: the batched path of the optimisers.
 
     Parameters

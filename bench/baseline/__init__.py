@@ -36,3 +36,18 @@ def evaluate_v1(model, variant, G, backlash_model, alpha, horizon, r0=1.0):
 
 
 ITAE = engine_v1.I_ITAE
+
+
+class V1Engine:
+    """The old kernel behind the engine interface (populations only), accumulators in today's slot layout."""
+
+    name = "exact-v1"
+
+    @staticmethod
+    def run_many(model, scenario, G):
+        acc, flags, nsw = evaluate_v1(model, scenario.variant, G, scenario.backlash_model, scenario.alpha,
+                                      scenario.horizon, scenario.r0)
+        keep = [engine_v1.I_ITAE, engine_v1.I_IAE, engine_v1.I_ISE, engine_v1.I_ITSE, engine_v1.I_WMAX,
+                engine_v1.I_TPEAK, engine_v1.I_T10, engine_v1.I_T90, engine_v1.I_TLAST, engine_v1.I_EEND,
+                engine_v1.I_TDIV]  # today's order (study.accumulator), without the old I_TEND
+        return acc[:, keep], flags, nsw
