@@ -540,9 +540,12 @@ def take_switch(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec, tsw, gi):
     n = ist[S_NREC]
     if rec.t.shape[0] > n:
         rec.t[n] = tsw
-        rec.x[n, :] = z[:NX]
+        for q in range(NX):
+            rec.x[n, q] = z[q]
         rec.mode[n] = ns - 1
-        rec.Ts[n] = M.Ts0[ns] + _dot(M.Ts_row[ns], z)
+        rec.Ts[n] = M.Ts0[ns]
+        for q in range(NX):
+            rec.Ts[n] += M.Ts_row[ns, q] * z[q]
         rec.Tm[n] = z[5] + z[IB]
         rec.u[n] = _dot(Ca, z) + Dar + _dot(Cb, z) + Dbr + S.Tc * _dot(Cb, xd)
         ist[S_NREC] = n + 1
@@ -652,22 +655,26 @@ def close_step(x, xn, xd, xdR, ist, fst, acc, t1, r0, bound):
 
 
 @jit_step
-def _record(M, S, lane, rec, t1, ua, ub, db, ub_delayed):
-    """The state at a grid point into the record (the flag TRUNCATED once it is full)."""
-    n = lane.ist[S_NREC]
-    if n >= rec.t.shape[0]:
-        lane.ist[S_FLAGS] |= TRUNCATED
+def _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ua, ub, db, ub_delayed, Tc, h):
+    """The state at a grid point into the record (the flag TRUNCATED once it is full).
+
+    Plain arrays, not the structures: this runs inside the step loop.
+    """
+    n = ist[S_NREC]
+    if n >= rt.shape[0]:
+        ist[S_FLAGS] |= TRUNCATED
         return
-    s = lane.ist[S_MODE]
-    rec.t[n] = t1
-    rec.x[n, :] = lane.x
-    rec.mode[n] = s - 1
-    rec.Ts[n] = M.Ts0[s]
-    for j in range(NX):
-        rec.Ts[n] += M.Ts_row[s, j] * lane.x[j]
-    rec.Tm[n] = lane.x[5] + ub_delayed
-    rec.u[n] = ua + ub + S.Tc * db / S.h
-    lane.ist[S_NREC] = n + 1
+    s = ist[S_MODE]
+    rt[n] = t1
+    ts = Ts0[s]
+    for q in range(NX):
+        rx[n, q] = x[q]
+        ts += Ts_row[s, q] * x[q]
+    rmode[n] = s - 1
+    rTs[n] = ts
+    rTm[n] = x[5] + ub_delayed
+    ru[n] = ua + ub + Tc * db / h
+    ist[S_NREC] = n + 1
 
 
 # --------------------------------------------------------------------------
@@ -716,6 +723,8 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
     x, xn, xd, xdR, xdd, ue, ra, rb, ist, fst = lane.x, lane.xn, lane.xd, lane.xdR, lane.xdd, lane.ue, lane.ra, \
         lane.rb, lane.ist, lane.fst
     h, m, has_b = S.h, S.m, S.has_b
+    Ts0, Ts_row = M.Ts0, M.Ts_row
+    rt, rx, rmode, rTs, rTm, ru = rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u
     R = m + 2
     keep = rec.t.shape[0] > 0
     _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec)
@@ -746,7 +755,8 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
         t1 = tk + dmax * h
         live = close_step(x, xn, xd, xdR, ist, fst, acc, t1, S.r0, S.bound)
         if keep:
-            _record(M, S, lane, rec, t1, ra[w, RV], rb[w, RV], rb[w, RFR], rb[jr, RV] if jn >= 0 else 0.0)
+            _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
+                    rb[jr, RV] if jn >= 0 else 0.0, S.Tc, h)
         if not live:
             break
         w = w + 1 if w + 1 < R else 0
