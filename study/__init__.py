@@ -7,7 +7,7 @@ The pipeline, one module per stage::
     plant       (CasADi symbolic hybrid closed loop)
     discretise  (exact per-mode maps)      linear (python-control)
     scenario    (what is simulated: variant, backlash reading, horizon, r0)
-    kernel      (numba, SIMD lanes)        accumulator (SPEC metrics, every engine)
+    kernel      (numba, named pieces)      accumulator (SPEC metrics, every engine)
     engine      (exact, casadi by name)    casadi_engine (cross-check)
     simulation  (simulate / evaluate -> Response / DataFrame)
     objective, ga, optimizers, campaign    (tuning, seeded and resumable)
