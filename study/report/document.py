@@ -182,8 +182,8 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
     ec = t["engine_check"]
     ec_itae = ec[ec.metric == "itae"]
     add(f"- **Simulation** (`study/kernel.py`, behind `study/engine.py`): exact per-mode step maps with every "
-        f"backlash switch located in time; step {1e3 * model.numerics.h:g} ms. Against the independent CasADi event-driven integrator, the ITAE of "
-        f"Table 3's gains agrees to {fmt(ec_itae['rel_diff'].max(), '.1e')} relative or better "
+        f"backlash switch located in time; step {1e3 * model.numerics.h:g} ms. Against the independent CasADi "
+        f"event-driven integrator, the ITAE of Table 3's gains agrees to {fmt(ec_itae['rel_diff'].max(), '.1e')} relative or better "
         "([`tables/engine_check.csv`](tables/engine_check.csv)); the test suite checks the engine against a "
         "tight-tolerance `solve_ivp` oracle.")
     hs = prov["campaigns"]["ga-haupt"]
