@@ -15,11 +15,29 @@ The pipeline, one module per stage::
     cli         (backlash-study ...)
 """
 
-from .errors import StudyError
-from .model_spec import Model, PlantParams, load_model
-from .scenario import Scenario, alpha_rad
-from .simulation import Response, evaluate, simulate
+import importlib
 
-__all__ = ["Model", "PlantParams", "Response", "Scenario", "StudyError", "alpha_rad", "evaluate", "load_model",
-           "simulate"]
+from .errors import StudyError
+
 __version__ = "0.1.0"
+
+# the public names, imported when first used: `backlash-study --help` then needs neither numba nor
+# python-control, scipy or pandas (PEP 562)
+_LAZY = {
+    "Model": "model_spec", "PlantParams": "model_spec", "load_model": "model_spec",
+    "Scenario": "scenario", "alpha_rad": "scenario",
+    "Response": "simulation", "evaluate": "simulation", "simulate": "simulation",
+}
+__all__ = sorted([*_LAZY, "StudyError"])
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -85,6 +86,9 @@ def parse_list(text: str, allowed=None, name="value") -> list[str]:
     return items
 
 
+MAX_RUNS = 100_000  # runs of one campaign: at a few seconds each, days of compute; beyond, a typo is likelier
+
+
 def parse_seeds(text: str) -> list[int]:
     """``0-49`` or ``1,2,5`` or ``0-4,10``."""
     out: list[int] = []
@@ -95,6 +99,8 @@ def parse_seeds(text: str) -> list[int]:
                 a, b = int(a), int(b)
                 if b < a:
                     raise StudyError(f"seed range {part} is reversed")
+                if b - a + 1 + len(out) > MAX_RUNS:
+                    raise StudyError(f"--seeds {text} asks for more than {MAX_RUNS} runs; split the campaign")
                 out.extend(range(a, b + 1))
             else:
                 out.append(int(part))
@@ -172,6 +178,25 @@ def execute_run(spec: RunSpec, settings: GASettings) -> dict:
     return {"row": row, "history": res.history.to_dict("list")}
 
 
+def _die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: end this worker when the campaign's process dies, however it dies (even kill -9).
+
+    Linux's ``PR_SET_PDEATHSIG`` sends SIGKILL to the worker when its parent goes;
+    a parent that is already gone is caught by comparing the parent's pid.
+    Elsewhere the workers end when their task pipe closes.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            return
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
 def _store(out: Path, spec: RunSpec, h: str, result: dict) -> dict:
     hist = pd.DataFrame(result["history"])
     hist.insert(0, "key", spec.key)
@@ -241,8 +266,59 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
                             for sd in seeds:
                                 specs.append(RunSpec(str(Path(model.path).resolve()), v, b, float(d), pl, g, o,
                                                      int(sd), horizon, budget))
+    if len(specs) > MAX_RUNS:
+        raise StudyError(f"the campaign has {len(specs)} runs, above the limit of {MAX_RUNS}; split it")
+    out = _output_folder(out)
+    grid = {"horizon_s": horizon, "budget": budget,
+            "grid": {"variants": list(variants), "backlash_models": list(backlash_models),
+                     "backlash_degs": list(backlash_degs), "plays": list(plays), "gas": list(gas),
+                     "optimizers": list(optimizers), "seeds": list(seeds)}}
+    with _lock(out):
+        return _run_specs(out, specs, model, settings, workers, scheduler, progress, grid)
+
+
+def _output_folder(out) -> Path:
+    """The campaign's folder, created (with ``runs/``) after the arguments were checked."""
+    if str(out).strip() == "":
+        raise StudyError("--out is empty; name the campaign's folder")
     out = Path(out)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"--out {out} is a file, not a folder; choose another --out")
+    try:
+        (out / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StudyError(f"cannot create the campaign folder {out}: {exc.strerror}; choose another --out") from None
+    return out
+
+
+class _lock:
+    """An exclusive lock on the campaign folder: a second campaign on the same --out stops at once, one line."""
+
+    def __init__(self, out: Path):
+        self.path = out / ".lock"
+
+    def __enter__(self):
+        import fcntl
+
+        try:
+            self.fh = open(self.path, "a+")
+        except OSError as exc:
+            raise StudyError(f"cannot write in the campaign folder {self.path.parent}: {exc.strerror}") from None
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.fh.close()
+            raise StudyError(f"another campaign is running on {self.path.parent}; wait for it to end or choose "
+                             "another --out") from None
+        return self
+
+    def __exit__(self, *exc):
+        self.fh.close()  # closing releases the lock
+        return False
+
+
+def _run_specs(out: Path, specs, model, settings, workers, scheduler, progress, grid) -> pd.DataFrame:
+    """Run what is not on disk yet, store each run as it finishes, then the tables and the manifest."""
     code = _code_hash()
     hashes = {s.key: run_hash(s, model.fingerprint, settings, code) for s in specs}
     rows: dict[str, dict] = {}
@@ -279,7 +355,7 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
                 if bar:
                     bar.update(1)
         else:
-            ex = ProcessPoolExecutor(max_workers=workers)
+            ex = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
             try:
                 futs = {ex.submit(execute_run, s, settings): s for s in todo}
                 for fut in as_completed(futs):
@@ -302,10 +378,7 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
         "model_path": model.path, "model_sha256": model.sha256, "model_fingerprint": model.fingerprint,
         "code_version": code_version(), "code_hash": code,
         "packages": package_versions(), "python": sys.version.split()[0], "machine": platform.platform(),
-        "settings": asdict(settings), "horizon_s": horizon, "budget": budget,
-        "grid": {"variants": list(variants), "backlash_models": list(backlash_models),
-                 "backlash_degs": list(backlash_degs), "plays": list(plays), "gas": list(gas),
-                 "optimizers": list(optimizers), "seeds": list(seeds)},
+        "settings": asdict(settings), **grid,
         "n_runs": len(specs), "n_computed_now": len(todo), "wall_s_now": time.perf_counter() - t0,
         "workers": workers, "scheduler": scheduler,
     }

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -20,13 +21,20 @@ from .scenario import VARIANTS
 PROG = "backlash-study"
 
 
+PLOT_FORMATS = ("png", "svg", "pdf")
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2
+        if "expected one argument" in message and any(f in message for f in ("--gains", "--lower", "--upper")):
+            message += "; a value starting with '-' needs '=', e.g. --gains=-1,2,3,4"
         raise StudyError(f"{message} (see '{self.prog} --help')")
 
 
 def _gains(text: str):
-    parts = [p for p in text.replace(" ", "").split(",") if p]
+    parts = text.replace(" ", "").split(",")
+    if any(p == "" for p in parts):
+        raise argparse.ArgumentTypeError(f"--gains has an empty field in {text!r}; give 4 numbers kp,ki,kp1,kd1")
     if len(parts) != 4:
         raise argparse.ArgumentTypeError(f"--gains needs 4 comma-separated numbers kp,ki,kp1,kd1; got {text!r}")
     try:
@@ -58,7 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="exact per-mode engine (default) or the CasADi-integrator cross-check")
     sim.add_argument("--json", action="store_true", help="print the SPEC section 8 JSON object")
     sim.add_argument("--csv", metavar="FILE", help="write the trajectory (t, wm, wl, Ts, Tm, u, mode, ...)")
-    sim.add_argument("--plot", metavar="FILE.png", help="plot speeds and torques, periods in the play shaded")
+    sim.add_argument("--plot", metavar="FILE.png", help="plot speeds and torques, periods in the play shaded "
+                     "(format from the extension: .png, .svg, .pdf)")
     tune = sub.add_parser("tune", help="run the paper's GA (or a baseline optimiser) once, seeded")
     _add_scenario(tune)
     _add_optimiser(tune)
@@ -126,6 +135,8 @@ def cmd_tune(args) -> int:
                                      generations=args.generations, mutation_rate=args.mutation_rate,
                                      lower=args.lower, upper=args.upper)
     sc = _scenario(args, model)
+    if args.seed < 0:
+        raise StudyError(f"--seed must be >= 0 (it seeds numpy's SeedSequence), got {args.seed}")
     budget = int(model.ga.get("budget", 4000) if args.budget is None else args.budget)
     if budget < 1:
         raise StudyError(f"--budget must be >= 1, got {budget}")
@@ -182,6 +193,10 @@ def _print_summary(d: dict) -> None:
     print(f"{d['variant']} | backlash {d['backlash_model']} {d['backlash_deg']} deg ({d['play']} play) | "
           f"horizon {d['horizon_s']} s | r0 {d['r0']} rad/s")
     print(f"gains kp {g['kp']} ki {g['ki']} kp1 {g['kp1']} kd1 {g['kd1']}")
+    if d.get("diverged"):
+        print(f"  diverged at t = {d['t_diverged_s']:.6g} s (|wm| or |wl| beyond the divergence bound): "
+              "no metrics; the gains are not stabilising in this scenario")
+        return
     for key in ("stable", "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
                 "peak_time_s", "steady_state_error", "settled", "n_switches", "chattering"):
         v = d.get(key)
@@ -200,6 +215,8 @@ def cmd_simulate(args) -> int:
     from .model_spec import load_model
     from .simulation import simulate
 
+    if args.plot and Path(args.plot).suffix.lstrip(".").lower() not in PLOT_FORMATS:
+        raise StudyError(f"--plot {args.plot}: the extension names the format; use .png, .svg or .pdf")
     model = load_model(args.model)
     # the metrics alone need memory that does not grow with the horizon; the trajectory only for a file
     resp = simulate(model, gains=args.gains, scenario=_scenario(args, model), engine=args.engine,
@@ -208,7 +225,8 @@ def cmd_simulate(args) -> int:
     if args.csv:
         atomic_write(Path(args.csv), lambda tmp: resp.to_pandas().to_csv(tmp, index=False))
     if args.plot:
-        atomic_write(Path(args.plot), lambda tmp: plotting.plot_response(resp, tmp))
+        fmt = Path(args.plot).suffix.lstrip(".").lower()
+        atomic_write(Path(args.plot), lambda tmp: plotting.plot_response(resp, tmp, fmt=fmt))
     if args.json:
         print(json.dumps(d, allow_nan=False))
     else:
@@ -236,6 +254,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `... --json | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

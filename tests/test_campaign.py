@@ -89,3 +89,51 @@ def test_resume_after_kill_9_gives_identical_results(tmp_path, reference):
 
 def test_seed_lists():
     assert parse_seeds("0-3,7,2") == [0, 1, 2, 3, 7]
+
+
+def _children(pid):
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+    return [int(p) for p in out]
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as fh:  # a zombie waits for its reaper, but runs no more
+        return fh.read().split(") ")[-1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_kill_9_of_a_campaign_leaves_no_worker_behind(tmp_path):
+    cmd = [sys.executable, "-m", "study", "campaign", "--seeds", "0-1", "--workers", "2", "--generations", "300",
+           "--out", str(tmp_path / "c"), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 60
+    workers = []
+    while time.time() < deadline and len(workers) < 2:
+        time.sleep(0.5)
+        workers = _children(proc.pid)
+    assert len(workers) >= 2, "the campaign did not start its two workers"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.2)
+    left = [p for p in workers if _alive(p)]
+    for p in left:  # do not leave them to the next test
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"workers {left} outlived the killed campaign"
+
+
+def test_a_second_campaign_on_the_same_folder_stops_with_one_line(tmp_path, cli):
+    import fcntl
+
+    out = tmp_path / "c"
+    (out / "runs").mkdir(parents=True)
+    with open(out / ".lock", "a+") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running campaign holds it
+        r = cli("campaign", "--out", str(out), "--seeds", "0", "--generations", "1", "--population", "4")
+    assert r.returncode == 2 and "another campaign is running" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not list((out / "runs").iterdir())

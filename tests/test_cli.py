@@ -65,6 +65,14 @@ def test_csv_and_plot(tmp_path, capsys):
         (["campaign", "--out", "/tmp/x", "--variants", "pid"], "unknown variant"),
         (["tune", "--upper", "1,2,3"], "bounds must be 4 finite numbers"),
         (["tune", "--lower", "5,5,5,5", "--upper", "1,1,1,1"], "bounds reversed"),
+        (["simulate", "--gains", "48.1875,,96.7,5.9,0.5"], "empty field"),
+        (["simulate", "--gains", "-1,2,3,4"], "needs '='"),
+        (["simulate", "--plot", "/tmp/p.jpeg"], "use .png, .svg or .pdf"),
+        (["simulate", "--horizon", "1e6"], "above the limit"),
+        (["tune", "--seed=-1"], "--seed must be >= 0"),
+        (["campaign", "--out", "", "--seeds", "0"], "--out is empty"),
+        (["campaign", "--out", "/tmp/x", "--seeds", "0-1000000000"], "more than 100000 runs"),
+        (["campaign", "--out", "/tmp/x", "--horizon", "-5"], "horizon must be > 0"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(cli, argv, needle):
@@ -72,3 +80,22 @@ def test_bad_input_exits_2_with_one_line(cli, argv, needle):
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr
+
+
+def test_plot_format_follows_the_extension(tmp_path):
+    svg, pdf = tmp_path / "r.svg", tmp_path / "r.pdf"
+    assert main(["simulate", "--plot", str(svg), "--horizon", "1"]) == 0
+    assert main(["simulate", "--plot", str(pdf), "--horizon", "1"]) == 0
+    assert svg.read_bytes().lstrip().startswith(b"<?xml") and pdf.read_bytes()[:4] == b"%PDF"
+
+
+def test_out_that_is_a_file_is_refused_and_kept(tmp_path, cli):
+    f = tmp_path / "results"
+    f.write_text("precious")
+    out = cli("campaign", "--out", str(f), "--seeds", "0")
+    assert out.returncode == 2 and "is a file" in out.stderr and f.read_text() == "precious"
+
+
+def test_diverged_text_output_says_when(capsys):
+    assert main(["simulate", "--gains", "1000,2000,1,1"]) == 0
+    assert "diverged at t = " in capsys.readouterr().out
