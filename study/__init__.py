@@ -28,7 +28,8 @@ _LAZY = {
     "Scenario": "scenario", "alpha_rad": "scenario",
     "Response": "simulation", "evaluate": "simulation", "simulate": "simulation",
 }
-__all__ = sorted([*_LAZY, "StudyError"])
+__all__ = ["Model", "PlantParams", "Response", "Scenario", "StudyError", "alpha_rad", "evaluate", "load_model",
+           "simulate"]
 
 
 def __getattr__(name):
