@@ -1,5 +1,6 @@
 """Campaigns: bit-identical on 1 or 2 workers and on Dask, resumable after kill -9, never mixing settings."""
 
+import importlib.metadata
 import json
 import os
 import signal
@@ -45,7 +46,8 @@ def test_outputs_and_manifest(tmp_path, reference):
                 "objective", "itae", "overshoot_pct", "rise_time_s", "n_simulations", "wall_s"):
         assert col in df.columns
     m = json.loads((tmp_path / "manifest.json").read_text())
-    assert m["model_sha256"] and m["packages"]["casadi"] == "3.8.2" and m["settings"]["population"] == 8
+    assert m["model_sha256"] and m["settings"]["population"] == 8
+    assert m["packages"]["casadi"] == importlib.metadata.version("casadi")  # the installed one, not a constant
     assert len(list((tmp_path / "histories").glob("*.csv"))) == 6
     # a second call computes nothing
     run_campaign(tmp_path, workers=1, **GRID)

@@ -23,10 +23,10 @@ def test_simulate_json_has_spec_keys(capsys, variant, bm):
     assert SPEC_KEYS <= set(d)
     assert set(d["gains"]) == {"kp", "ki", "kp1", "kd1"}
     assert d["variant"] == variant and d["backlash_model"] == bm and d["horizon_s"] == 5.0
-    if d["stable"]:
-        assert d["itae"] > 0
+    if d["diverged"]:  # SPEC: metrics null, the time of divergence reported, not stable
+        assert d["itae"] is None and d["t_diverged_s"] > 0 and not d["stable"]
     else:
-        assert d["diverged"] or d["itae"] is not None
+        assert d["itae"] > 0 and d["t_diverged_s"] is None
 
 
 def test_python_m_study_is_the_same_program(cli):

@@ -80,7 +80,9 @@ def test_partial_last_step_and_other_amplitudes(model):
     r = study.simulate(model, "pi", PAPER_GAINS, "physical", horizon=1.23456)
     assert r.t[-1] == pytest.approx(1.23456, abs=1e-15)
     r2 = study.simulate(model, "pi", PAPER_GAINS, "physical", r0=2.0)
-    assert r2.params["r0"] == 2.0 and r2.metrics["itae"] != 2 * study.simulate(model).metrics["itae"]
+    # with a fixed play the response is not proportional to r0: the ITAE of r0 = 2 is 1.1 % below twice that of 1
+    ratio = r2.metrics["itae"] / (2 * study.simulate(model).metrics["itae"])
+    assert r2.params["r0"] == 2.0 and abs(ratio - 1) > 1e-3
 
 
 @pytest.mark.parametrize("bm", ["deadzone", "physical"])

@@ -54,8 +54,9 @@ def test_same_seed_same_bits_other_seed_differs():
 def test_kept_genomes_are_not_simulated_again():
     s = GASettings.from_model(MODEL, population=12, generations=6)
     res = run_ga(CachedObjective.for_model(MODEL, variant="pi"), s, 0)
-    # 12 at the start, then at most the 6 children + the mutated rows per generation
-    assert res.n_simulations < 12 * 7
+    # 12 at the start; then per generation the 6 children plus at most the 5 kept rows below the best that a
+    # mutation changed (Haupt: ceil(11 * 4 * 0.2) = 9 mutated genes): 12 + 6 * (6 + 5) = 78 new genomes at most
+    assert res.n_simulations <= 12 + 6 * (6 + 5)
     assert res.history["n_simulations"].iloc[-1] == res.n_simulations
 
 

@@ -105,7 +105,9 @@ def test_bounds_table_compares_on_the_same_seeds(built):
 def test_readings_table_is_against_physical_total(built):
     r = built["tables"]["readings"].set_index(["backlash_model", "play"])
     assert len(r) == 4 and (r["runs"] == 2).all()
-    assert r.loc[("physical", "total"), "median_change_pct"] == 0.0
+    base = r.loc[("physical", "total"), "itae_median"]
+    for reading in [("deadzone", "total"), ("deadzone", "half"), ("physical", "half")]:  # each against the base
+        assert r.loc[reading, "median_change_pct"] == pytest.approx(100 * (r.loc[reading, "itae_median"] / base - 1))
     assert np.isfinite(r.loc[("physical", "half"), "paper_gains_itae"])
 
 
