@@ -88,6 +88,16 @@ def _herm_root(lo, hi, thr, y0, y1, m0, m1):
     return x
 
 
+@jit_inline
+def _add_node(acc, w, t, e):
+    """One quadrature node (weight ``w``, time ``t``, error ``e``) into the four integrals."""
+    ae = abs(e)
+    acc[I_ITAE] += w * t * ae
+    acc[I_IAE] += w * ae
+    acc[I_ISE] += w * e * e
+    acc[I_ITSE] += w * t * e * e
+
+
 @jit
 def _integrate(acc, t0, H, u, v, y0, y1, m0, m1, r0):
     """Gauss-Legendre on the sub-interval [u, v] of a piece where the error keeps its sign."""
@@ -97,12 +107,7 @@ def _integrate(acc, t0, H, u, v, y0, y1, m0, m1, r0):
         s = mid + half * GL_X[i]
         w = GL_W[i] * half * H
         t = t0 + s * H
-        e = r0 - herm(s, y0, y1, m0, m1)
-        ae = abs(e)
-        acc[I_ITAE] += w * t * ae
-        acc[I_IAE] += w * ae
-        acc[I_ISE] += w * e * e
-        acc[I_ITSE] += w * t * e * e
+        _add_node(acc, w, t, r0 - herm(s, y0, y1, m0, m1))
 
 
 @jit_inline
@@ -151,12 +156,7 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
     for i in range(4):
         w = GL_W[i] * 0.5 * H
         t = t0 + GL_S[i] * H
-        e = r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1)
-        ae = abs(e)
-        acc[I_ITAE] += w * t * ae
-        acc[I_IAE] += w * ae
-        acc[I_ISE] += w * e * e
-        acc[I_ITSE] += w * t * e * e
+        _add_node(acc, w, t, r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1))
 
 
 @jit

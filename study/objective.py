@@ -108,7 +108,8 @@ class CachedObjective:
                 self.cache[keys[i]] = (float(self.objective.penalty_unstable), dict(UNSTABLE_RECORD))
             sim = idx[lin_ok]
             if sim.size:
-                df = evaluate(self.model, gains=G[sim], scenario=self.scenario, engine=self.engine)
+                df = evaluate(self.model, gains=G[sim], scenario=self.scenario, engine=self.engine,
+                              stable_lin=np.ones(sim.size, bool))  # the pole check above passed them
                 J = self.objective(df)
                 recs = df[list(RECORD)].to_dict("records")
                 for i, j, rec in zip(sim, J, recs):

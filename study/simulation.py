@@ -204,13 +204,17 @@ def simulate(model: Model | str | None = None, variant: str | None = None, gains
 def evaluate(model: Model | str | None = None, variant: str | None = None, gains=None,
              backlash_model: str | None = None, backlash_deg: float | None = None, horizon: float | None = None,
              r0: float | None = None, play: str | None = None, *, scenario: Scenario | None = None,
-             engine="exact") -> pd.DataFrame:
+             engine="exact", stable_lin=None) -> pd.DataFrame:
     """Metrics of many gain sets in one call: the batched path of the optimisers.
 
     Parameters
     ----------
     gains : array_like, shape (n, 4)
         One row ``(kp, ki, kp1, kd1)`` per gain set.
+    stable_lin : array_like of bool, shape (n,), optional
+        The linear stability verdicts of these gain sets when the caller already
+        has them (the GA's objective checks the poles before it simulates);
+        computed here otherwise.
     (others as :func:`simulate`)
 
     Returns
@@ -224,7 +228,9 @@ def evaluate(model: Model | str | None = None, variant: str | None = None, gains
                          backlash_deg=backlash_deg, horizon=horizon, r0=r0, play=play)
     G = check_gains(model.published_gains if gains is None else gains)
     acc, flags, nsw = get_engine(engine).run_many(model, sc, G)
-    stable_lin = linear_stable(model, sc.variant, G)
+    stable_lin = linear_stable(model, sc.variant, G) if stable_lin is None else np.asarray(stable_lin, bool)
+    if stable_lin.shape != (G.shape[0],):
+        raise StudyError(f"stable_lin must have one verdict per gain set ({G.shape[0]}), got shape {stable_lin.shape}")
     rows = [finalise(acc[i], flags[i], nsw[i], sc, bool(stable_lin[i])) for i in range(G.shape[0])]
     # one column at a time: a DataFrame of row dicts plus casts costs more than the kernel for small batches
     cols = {g: G[:, j].copy() for j, g in enumerate(GAIN_NAMES)}
