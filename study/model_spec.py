@@ -26,7 +26,7 @@ import hashlib
 import json
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -166,6 +166,30 @@ class Model:
             raise StudyError(
                 f"{self.path}: [published] has no {exc.args[0]}; give --gains explicitly"
             ) from None
+
+
+def with_plant(model: Model, **changes: float) -> Model:
+    """The model with some Table 1 parameters changed, validated, and a step that still divides ``Td``.
+
+    The exact engine needs ``Td = m h`` with whole ``m``: when ``Td`` changes,
+    ``h`` becomes the largest ``Td / m`` not above the model's own step.
+
+    Examples
+    --------
+    >>> m = with_plant(load_model(), k=2 * 3300.0, Td=0.0045)
+    >>> m.plant.k, round(m.numerics.h, 6)
+    (6600.0, 0.0009)
+    """
+    unknown = set(changes) - set(PLANT_KEYS)
+    if unknown:
+        raise StudyError(f"unknown plant parameter(s) {sorted(unknown)}; use {list(PLANT_KEYS)}")
+    for key, value in changes.items():
+        _entry("with_plant", "plant", key, {"value": value, "unit": PLANT_KEYS[key][0]}, PLANT_KEYS[key][0],
+               PLANT_KEYS[key][1], {})
+    plant = replace(model.plant, **{k: float(v) for k, v in changes.items()})
+    h0 = model.numerics.h
+    h = plant.Td / math.ceil(plant.Td / h0 - 1e-9)
+    return replace(model, plant=plant, numerics=replace(model.numerics, h=h))
 
 
 def _entry(path: str, section: str, key: str, raw: Any, unit: str, positive: bool, sources):
