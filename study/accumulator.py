@@ -22,9 +22,10 @@ import numpy as np
 
 BAND, RISE_LO, RISE_HI = 0.02, 0.1, 0.9  # SPEC section 7, fractions of r0
 
-# accumulator slots
-I_ITAE, I_IAE, I_ISE, I_ITSE, I_WMAX, I_TPEAK, I_T10, I_T90, I_TLAST, I_EEND, I_TDIV = range(11)
-N_ACC = 11
+# accumulator slots; the last three are set at a load step (SPEC section 9): the lowest wl after it and when,
+# and the IAE up to it (the minimum stays NaN, and is then never updated, without a load step)
+I_ITAE, I_IAE, I_ISE, I_ITSE, I_WMAX, I_TPEAK, I_T10, I_T90, I_TLAST, I_EEND, I_TDIV, I_WMIN, I_TMIN, I_IAE_LOAD = range(14)
+N_ACC = 14
 # engine flags
 DIVERGED, CHATTER, TRUNCATED = 1, 2, 4
 
@@ -151,6 +152,9 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
     if y1 > acc[I_WMAX]:
         acc[I_WMAX] = y1
         acc[I_TPEAK] = t1
+    if y1 < acc[I_WMIN]:
+        acc[I_WMIN] = y1
+        acc[I_TMIN] = t1
     if abs(r0 - y1) > BAND * r0:
         acc[I_TLAST] = t1
     for i in range(4):
@@ -210,6 +214,9 @@ def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, r0):
     if yb > acc[I_WMAX]:
         acc[I_WMAX] = yb
         acc[I_TPEAK] = t0 + sb * H
+    if yb < acc[I_WMIN]:
+        acc[I_WMIN] = yb
+        acc[I_TMIN] = t0 + sb * H
     thr = RISE_LO * r0
     if math.isnan(acc[I_T10]) and ya < thr <= yb:
         acc[I_T10] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1)
@@ -229,11 +236,21 @@ def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, r0):
         _integrate(acc, t0, H, sa, sb, y0, y1, m0, m1, r0)
 
 
+@jit_inline
+def mark_load_step(acc, t, wl):
+    """The load torque steps at ``t`` (``wl`` then): from now on the minimum of ``wl`` is tracked."""
+    acc[I_WMIN] = wl
+    acc[I_TMIN] = t
+    acc[I_IAE_LOAD] = acc[I_IAE]
+
+
 @jit
 def acc_init(acc):
-    """An empty accumulator: integrals 0, crossings unset (NaN), peak at the start (0 at t = 0)."""
+    """An empty accumulator: integrals 0, crossings and the load step's minimum unset (NaN), peak 0 at t = 0."""
     acc[:] = 0.0
     acc[I_T10] = np.nan
     acc[I_T90] = np.nan
     acc[I_TLAST] = np.nan
+    acc[I_WMIN] = np.nan
+    acc[I_TMIN] = np.nan
     acc[I_TDIV] = np.nan

@@ -347,6 +347,8 @@ class CasadiEngine:
     def run_one(model, scenario, gains, trajectory: bool = True, pade_order: int = 5, output_dt: float = 5e-4, *,
                 reltol: float = 1e-9, abstol: float = 1e-11, quadratures: bool = False) -> Trace:
         """One gain set; the options are those of :func:`simulate_casadi`."""
+        if scenario.has_load_step:
+            raise StudyError("the casadi engine does not model a load step (--load-step); use the exact engine")
         return _run(model, scenario, np.asarray(gains, float), pade_order, output_dt, reltol, abstol, quadratures,
                     trajectory)
 

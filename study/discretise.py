@@ -55,31 +55,32 @@ HERMITE5 = _hermite5()
 
 @dataclass(frozen=True)
 class Discretisation:
-    """Arrays of the exact engine, indexed by mode slot ``mode + 1``.
+    """Arrays of the exact engine, indexed by mode slot ``mode + 1`` (``mode + 4`` under a load step).
 
     Attributes are numpy arrays consumed by :mod:`study.kernel`; a slot the
     backlash model does not use (``none`` has the contact slot only) holds a
-    copy of the contact slot, so every slot is safe to read.
+    copy of the contact slot, so every slot is safe to read. ``S`` is 3 slots,
+    or 6 with a load step.
     """
 
     h: float
     m: int  # delay in steps, Td = m h
     r0: float
-    Phi: np.ndarray  # (3, 6, 6)
-    GamH: np.ndarray  # (3, 6, 12) acting on the Hermite data of a, then of b
+    Phi: np.ndarray  # (S, 6, 6)
+    GamH: np.ndarray  # (S, 6, 12) acting on the Hermite data of a, then of b
     H5: np.ndarray  # (6, 6) Hermite data -> quintic coefficients
-    aff: np.ndarray  # (3, 6)
-    A: np.ndarray  # (3, 6, 6)
-    B: np.ndarray  # (3, 6, 2)
-    c: np.ndarray  # (3, 6)  e r0 + f0
-    K: np.ndarray  # (3,) Taylor degree
-    ng: np.ndarray  # (3,) number of guards
-    G: np.ndarray  # (3, 2, 6)
-    g0: np.ndarray  # (3, 2)
-    target: np.ndarray  # (3, 2) slot of the mode entered
-    reset: np.ndarray  # (3, 2) theta_b on entry, NaN for none
-    Ts_row: np.ndarray  # (3, 6)
-    Ts0: np.ndarray  # (3,)
+    aff: np.ndarray  # (S, 6)
+    A: np.ndarray  # (S, 6, 6)
+    B: np.ndarray  # (S, 6, 2)
+    c: np.ndarray  # (S, 6)  e r0 + f0
+    K: np.ndarray  # (S,) Taylor degree
+    ng: np.ndarray  # (S,) number of guards
+    G: np.ndarray  # (S, 2, 6)
+    g0: np.ndarray  # (S, 2)
+    target: np.ndarray  # (S, 2) slot of the mode entered
+    reset: np.ndarray  # (S, 2) theta_b on entry, NaN for none
+    Ts_row: np.ndarray  # (S, 6)
+    Ts0: np.ndarray  # (S,)
 
 
 def delay_steps(Td: float, h: float) -> int:
@@ -132,13 +133,8 @@ def _share_contact(out, K, ng, target, rows) -> None:
             rows[s] = rows[2]
 
 
-@lru_cache(maxsize=64)
-def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> Discretisation:
-    p = np.array(params_key, dtype=float)
-    Td = p[6]
-    m = delay_steps(Td, h)
-    mats = mode_matrices(backlash_model, "pi", p)
-    n = N_STATES
+def _mode_block(mats, n, h, r0, load_nm, Jl):
+    """Maps of the three mode slots, with a load torque ``load_nm`` (N m) on the load."""
     out = {
         name: np.zeros(shape)
         for name, shape in {
@@ -152,17 +148,20 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
     ng = np.zeros(3, np.int64)
     target = np.zeros((3, MAX_GUARDS), np.int64)
     shift = np.diag(np.arange(1.0, NC), 1) / h  # d/dtau of the moving polynomial coefficients
+    load = np.zeros(n)
+    load[1] = -load_nm / Jl  # opposes the motion of the load when positive (SPEC section 9)
     ia, ib, ic = n, n + NC, n + 2 * NC
     rows = {}
     for mode, mm in mats.items():
         s = mode + 1
+        c = mm.e * r0 + mm.f0 + load
         M = np.zeros((N_AUG, N_AUG))
         M[:n, :n] = mm.A
         M[:n, ia] = mm.B[:, 0]
         M[:n, ib] = mm.B[:, 1]
         M[ia:ib, ia:ib] = shift
         M[ib:ic, ib:ic] = shift
-        M[:n, ic] = mm.e * r0 + mm.f0
+        M[:n, ic] = c
         E = scipy.linalg.expm(M * h)
         # a state held constant in this mode (theta_b in contact) stays bit-exact
         for i in np.flatnonzero(~M.any(axis=1)):
@@ -172,7 +171,7 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
         out["GamH"][s, :, 0:NC] = E[:n, ia:ib] @ HERMITE5
         out["GamH"][s, :, NC:2 * NC] = E[:n, ib:ic] @ HERMITE5
         out["aff"][s] = E[:n, ic]
-        out["A"][s], out["B"][s], out["c"][s] = mm.A, mm.B, mm.e * r0 + mm.f0
+        out["A"][s], out["B"][s], out["c"][s] = mm.A, mm.B, c
         K[s] = _taylor_degree(M * h, E)
         out["Ts_row"][s], out["Ts0"][s] = mm.Ts_row, mm.Ts0
         ng[s] = len(mm.targets)
@@ -182,12 +181,29 @@ def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float) -> 
             out["reset"][s, i] = mm.resets[i]
         rows[s] = M * h
     _share_contact(out, K, ng, target, rows)
+    return out, K, ng, target
+
+
+@lru_cache(maxsize=64)
+def _discretise(params_key: tuple, backlash_model: str, h: float, r0: float, load_nm: float) -> Discretisation:
+    p = np.array(params_key, dtype=float)
+    m = delay_steps(p[6], h)
+    mats = mode_matrices(backlash_model, "pi", p)
+    blocks = [_mode_block(mats, N_STATES, h, r0, 0.0, p[1])]
+    if load_nm != 0.0:
+        # slots 3-5: the same modes under the load, entered at the load step; their switches stay among them
+        loaded = _mode_block(mats, N_STATES, h, r0, load_nm, p[1])
+        loaded[3][:] += 3
+        blocks.append(loaded)
+    out = {name: np.concatenate([b[0][name] for b in blocks]) for name in blocks[0][0]}
+    K, ng, target = (np.concatenate([b[i] for b in blocks]) for i in (1, 2, 3))
     return Discretisation(h=h, m=m, r0=r0, K=K, ng=ng, target=target, H5=HERMITE5, **out)
 
 
-def discretise(params: np.ndarray, backlash_model: str, h: float, r0: float) -> Discretisation:
+def discretise(params: np.ndarray, backlash_model: str, h: float, r0: float, load_nm: float = 0.0) -> Discretisation:
     """Exact per-mode maps for a parameter vector (``plant.PARAM_NAMES`` order).
 
-    Cached on its arguments: a population of gain sets shares one result.
+    With a load torque ``load_nm`` (N m), slots 3-5 hold the same modes under
+    that load. Cached on its arguments: a population of gain sets shares one result.
     """
-    return _discretise(tuple(float(v) for v in params), backlash_model, float(h), float(r0))
+    return _discretise(tuple(float(v) for v in params), backlash_model, float(h), float(r0), float(load_nm))

@@ -73,8 +73,8 @@ def get_engine(name):
 
 
 @lru_cache(maxsize=64)
-def _maps(params_key: tuple, dynamics: str, h: float, r0: float):
-    D = discretise(np.array(params_key), dynamics, h, r0)
+def _maps(params_key: tuple, dynamics: str, h: float, r0: float, load_nm: float):
+    D = discretise(np.array(params_key), dynamics, h, r0, load_nm)
     return D, kernel.Maps(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.Ts_row,
                           D.Ts0, D.H5)
 
@@ -87,13 +87,27 @@ def _setup(model, scenario):
     if n_steps > MAX_STEPS:
         raise StudyError(f"horizon {scenario.horizon:g} s is {n_steps:.3g} steps of {h:g} s, above the limit of "
                          f"{MAX_STEPS:.0e}; shorten --horizon")
-    D, M = _maps(tuple(float(v) for v in p), scenario.dynamics, h, scenario.r0)
+    D, M = _maps(tuple(float(v) for v in p), scenario.dynamics, h, scenario.r0, scenario.load_step_nm)
+    k_load = _load_step_index(scenario, h)
+    slot0 = 2 if scenario.dynamics == "none" else 1
     settings = kernel.Settings(
         h=h, m=int(D.m), r0=scenario.r0, n_steps=n_steps, t_end=scenario.horizon,
-        slot0=2 if scenario.dynamics == "none" else 1, bound=model.numerics.divergence_bound * scenario.r0,
+        slot0=slot0 + kernel.LOADED if k_load == 0 else slot0, bound=model.numerics.divergence_bound * scenario.r0,
         cap=int(model.numerics.max_switches_per_step), Tc=model.plant.Tc, has_b=scenario.variant != "pi",
+        k_load=k_load,
     )
     return p, D, M, settings
+
+
+def _load_step_index(scenario, h: float) -> int:
+    """The grid point of the load step (-1: none); the step must fall on the grid, so that it stays exact."""
+    if not scenario.has_load_step:
+        return -1
+    k = round(scenario.load_step_time_s / h)
+    if abs(k * h - scenario.load_step_time_s) > 1e-9 * max(h, scenario.load_step_time_s):
+        raise StudyError(f"the load step time {scenario.load_step_time_s:g} s is not a multiple of the exact engine's "
+                         f"step h = {h:g} s; use e.g. {k * h:g}")
+    return int(k)
 
 
 def _rows(scenario, p, D, G) -> kernel.Rows:

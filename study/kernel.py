@@ -41,7 +41,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .accumulator import CHATTER, DIVERGED, I_EEND, I_TDIV, I_TPEAK, I_WMAX, TRUNCATED, acc_init, accumulate, herm
+from .accumulator import CHATTER, DIVERGED, I_EEND, I_TDIV, I_TPEAK, I_WMAX, TRUNCATED, acc_init, accumulate, herm, mark_load_step
 
 # reassociation lets LLVM overlap the short dot products (deterministic for one build: a gain set runs the
 # same code alone or in a population, so it gets the same bits); no finite-math flags, so NaN tests stay
@@ -63,6 +63,7 @@ RV, RFL, RFR, RSL, RSR = range(5)
 N_KINK = 11
 # integer and float state of a lane between the pieces
 S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC = range(6)
+LOADED = 3  # mode slots under a load step: slot + LOADED (study.discretise)
 F_TPREV, F_YPREV, F_DYPREV, F_KNEXT = range(4)
 
 
@@ -110,6 +111,7 @@ class Settings(NamedTuple):
     cap: int  # switches per step
     Tc: float  # actuator lag, s (for the recorded command u)
     has_b: bool  # the variant has a derivative path (b is not identically 0)
+    k_load: int  # grid point of the load step (t = k_load h), -1 for none
 
 
 class Record(NamedTuple):
@@ -163,6 +165,12 @@ def new_lane(m, cap, kmax):
 
 # --------------------------------------------------------------------------
 # small pieces
+
+
+@jit_step
+def mode_of(s):
+    """The backlash mode (-1, 0, +1) of a mode slot, with or without the load."""
+    return s % LOADED - 1
 
 
 @jit_step
@@ -535,14 +543,14 @@ def take_switch(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec, tsw, gi):
     fst[F_DYPREV] = xd[1]
     if rec.sw_t.shape[0] > ist[S_NSW]:
         rec.sw_t[ist[S_NSW]] = tsw
-        rec.sw_mode[ist[S_NSW]] = ns - 1
+        rec.sw_mode[ist[S_NSW]] = mode_of(ns)
     ist[S_NSW] += 1
     n = ist[S_NREC]
     if rec.t.shape[0] > n:
         rec.t[n] = tsw
         for q in range(NX):
             rec.x[n, q] = z[q]
-        rec.mode[n] = ns - 1
+        rec.mode[n] = mode_of(ns)
         rec.Ts[n] = M.Ts0[ns]
         for q in range(NX):
             rec.Ts[n] += M.Ts_row[ns, q] * z[q]
@@ -670,7 +678,7 @@ def _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ua, ub, db, ub
     for q in range(NX):
         rx[n, q] = x[q]
         ts += Ts_row[s, q] * x[q]
-    rmode[n] = s - 1
+    rmode[n] = mode_of(s)
     rTs[n] = ts
     rTm[n] = x[5] + ub_delayed
     ru[n] = ua + ub + Tc * db / h
@@ -705,10 +713,12 @@ def _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec):
     lane.ra[0, RSR] = h * h * _dot(Ca, lane.xdd)
     lane.rb[0, RSR] = h * h * _dot(Cb, lane.xdd)
     lane.fst[F_DYPREV] = lane.xdR[1]
+    if S.k_load == 0:
+        mark_load_step(acc, 0.0, 0.0)
     if rec.t.shape[0] > 0:
         rec.t[0] = 0.0
         rec.x[0, :] = 0.0
-        rec.mode[0] = s - 1
+        rec.mode[0] = mode_of(s)
         rec.Ts[0] = M.Ts0[s]
         rec.u[0] = Dar + Dbr + S.Tc * lane.rb[0, RFR] / h
         lane.ist[S_NREC] = 1
@@ -745,15 +755,22 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
         if has_b:
             push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
         jn = k + 1 - m
-        jr = jb if jn > 0 else 0
-        # the delayed signals jump (t = Td) or kink (2 Td, ...) at the new grid point: right limits of their own
-        if jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
+        jr = jb if jn > 0 else (0 if jn == 0 else R)
+        loading = k + 1 == S.k_load
+        if loading:  # the load torque steps at the new grid point: from it on, the loaded slots
+            s += LOADED
+            ist[S_MODE] = s
+        # the delayed signals jump (t = Td) or kink (2 Td, ...), or the load steps, at the new grid point:
+        # right limits of their own
+        if loading or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
             push_right_limits(A, B, c, s, Ca, Cb, ra, rb, w, jr, xn, xdR, xdd, h)
         else:
             for q in range(NX):
                 xdR[q] = xd[q]
         t1 = tk + dmax * h
         live = close_step(x, xn, xd, xdR, ist, fst, acc, t1, S.r0, S.bound)
+        if loading:
+            mark_load_step(acc, t1, x[1])
         if keep:
             _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
                     rb[jr, RV] if jn >= 0 else 0.0, S.Tc, h)

@@ -30,6 +30,30 @@ METRIC_KEYS = (
     "steady_state_error", "peak_time_s", "stable", "settled",
 )
 
+# SPEC section 9, with a load step: the recovery of wl from the load torque applied at t_L
+LOAD_METRIC_KEYS = ("load_dip_pct", "load_dip_time_s", "recovery_time_s", "iae_load")
+
+
+def load_metrics(acc: np.ndarray, r0: float, t_load: float, diverged: bool = False) -> dict:
+    """The recovery from a load step at ``t_load`` (s); ``None`` where the response gives no value.
+
+    ``load_dip_pct``: how far ``wl`` falls below ``r0`` after the step, ``max(0, r0 - min wl) / r0 * 100``;
+    ``load_dip_time_s``: when that lowest ``wl`` is reached; ``recovery_time_s``: from the step to the last
+    exit from the 2 % band after it (0 if ``wl`` stays inside; ``None`` if it is outside at the horizon);
+    ``iae_load``: the integral of ``abs(e_l)`` from the step to the horizon, rad.
+    """
+    if diverged:
+        return {k: None for k in LOAD_METRIC_KEYS}
+    settled = abs(acc[ac.I_EEND]) <= ac.BAND * r0
+    tlast = acc[ac.I_TLAST]
+    recovery = (float(tlast - t_load) if tlast > t_load else 0.0) if settled else None
+    return {
+        "load_dip_pct": float(max(0.0, r0 - acc[ac.I_WMIN]) / r0 * 100.0),
+        "load_dip_time_s": float(acc[ac.I_TMIN]),
+        "recovery_time_s": recovery,
+        "iae_load": float(acc[ac.I_IAE] - acc[ac.I_IAE_LOAD]),
+    }
+
 
 def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable: bool = True) -> dict:
     """SPEC section 7 metrics from an engine accumulator; ``None`` where SPEC says null.

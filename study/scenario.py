@@ -26,11 +26,12 @@ from .model_spec import BACKLASH_MODELS
 
 VARIANTS = ("series", "parallel", "feedback", "pi")
 PLAY_READINGS = ("total", "half")
+LOAD_STEP_TIME_S = 2.5  # default time of a load step: the middle of the paper's 5 s horizon
 MAX_HORIZON_S = 1e5  # 10^8 steps of 1 ms: minutes of compute for one gain set; beyond, a typo is likelier
 
 
-def check_number(name: str, value, positive: bool = False) -> float:
-    """A finite number, ``>= 0`` (``> 0`` when ``positive``); a one-line StudyError otherwise."""
+def check_number(name: str, value, positive: bool = False, signed: bool = False) -> float:
+    """A finite number, ``>= 0`` (``> 0`` when ``positive``, any sign when ``signed``); a one-line StudyError otherwise."""
     if isinstance(value, bool):
         raise StudyError(f"{name} must be a number, got {value!r}")
     try:
@@ -41,7 +42,7 @@ def check_number(name: str, value, positive: bool = False) -> float:
         raise StudyError(f"{name} must be finite, got {value}")
     if positive and v <= 0:
         raise StudyError(f"{name} must be > 0, got {value}")
-    if v < 0:
+    if v < 0 and not signed:
         raise StudyError(f"{name} must be >= 0, got {value}")
     return v
 
@@ -77,6 +78,11 @@ class Scenario:
         Simulated time, s (0 < horizon <= :data:`MAX_HORIZON_S`).
     r0 : float
         Step amplitude of the speed reference, rad/s (> 0).
+    load_step_nm : float
+        A load torque step, N m, opposing the motion when positive (SPEC section 9); 0 (the default) is off,
+        and every result is then that of the paper's scenario.
+    load_step_time_s : float
+        When the load torque is applied, s (0 <= time < horizon; the exact engine needs a multiple of its step).
     """
 
     variant: str = "pi"
@@ -85,6 +91,8 @@ class Scenario:
     play: str = "total"
     horizon: float = 5.0
     r0: float = 1.0
+    load_step_nm: float = 0.0
+    load_step_time_s: float = LOAD_STEP_TIME_S
 
     def __post_init__(self):
         check_choice("variant", self.variant, VARIANTS)
@@ -96,6 +104,11 @@ class Scenario:
         set_(self, "r0", check_number("r0", self.r0, positive=True))
         if self.horizon > MAX_HORIZON_S:
             raise StudyError(f"horizon {self.horizon:g} s is above the limit of {MAX_HORIZON_S:g} s; shorten --horizon")
+        set_(self, "load_step_nm", check_number("load step", self.load_step_nm, signed=True))
+        set_(self, "load_step_time_s", check_number("load step time", self.load_step_time_s))
+        if self.has_load_step and self.load_step_time_s >= self.horizon:
+            raise StudyError(f"the load step at {self.load_step_time_s:g} s is not inside the horizon of "
+                             f"{self.horizon:g} s; set --load-step-time below --horizon")
 
     @classmethod
     def from_model(cls, model, **overrides) -> Scenario:
@@ -117,6 +130,10 @@ class Scenario:
         return 0.0 if self.backlash_model == "none" else alpha_rad(self.backlash_deg, self.play)
 
     @property
+    def has_load_step(self) -> bool:
+        return self.load_step_nm != 0.0
+
+    @property
     def dynamics(self) -> str:
         """The backlash model simulated: a play of zero is the rigid gear (``none``), not chattering on an edge."""
         return self.backlash_model if self.alpha > 0 else "none"
@@ -124,4 +141,6 @@ class Scenario:
     def as_dict(self) -> dict:
         """The SPEC section 8 keys of the scenario (``horizon_s``, ``alpha_rad``, ...)."""
         return {"variant": self.variant, "backlash_model": self.backlash_model, "backlash_deg": self.backlash_deg,
-                "play": self.play, "alpha_rad": self.alpha, "horizon_s": self.horizon, "r0": self.r0}
+                "play": self.play, "alpha_rad": self.alpha, "horizon_s": self.horizon, "r0": self.r0,
+                **({"load_step_nm": self.load_step_nm, "load_step_time_s": self.load_step_time_s} if self.has_load_step
+                   else {})}

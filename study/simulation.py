@@ -27,7 +27,7 @@ from .accumulator import CHATTER, DIVERGED, I_TDIV
 from .engine import get_engine
 from .errors import StudyError
 from .linear import max_real_poles
-from .metrics import from_accumulator
+from .metrics import from_accumulator, load_metrics
 from .model_spec import Model, load_model
 from .plant import GAIN_NAMES, STATE_NAMES
 from .scenario import Scenario
@@ -78,6 +78,8 @@ def finalise(acc, flags: int, n_switches: int, scenario: Scenario, stable_lin: b
         "t_diverged_s": float(acc[I_TDIV]) if diverged else None,
         "chattering": bool(flags & CHATTER),
     })
+    if scenario.has_load_step:
+        out.update(load_metrics(acc, scenario.r0, scenario.load_step_time_s, diverged))
     return out
 
 

@@ -228,7 +228,8 @@ def _controller(variant, gains, r0):
 def simulate_oracle(params: dict, variant: str, gains: tuple, backlash_model: str,
                     alpha: float, horizon: float = 5.0, r0: float = 1.0,
                     rtol: float = 1e-12, atol: float = 1e-14, max_step: float = 2e-4,
-                    max_switches: int = 5000, kink_delays: int = 4) -> OracleResult:
+                    max_switches: int = 5000, kink_delays: int = 4, load_nm: float = 0.0,
+                    load_time: float = 0.0) -> OracleResult:
     Jm = float(params["Jm"]); Jl = float(params["Jl"]); bm = float(params["bm"])
     bl = float(params["bl"]); k = float(params["k"]); c = float(params["b"])
     Td = float(params["Td"]); Tc = float(params["Tc"])
@@ -313,7 +314,7 @@ def simulate_oracle(params: dict, variant: str, gains: tuple, backlash_model: st
             b1, b2 = cwv[kk] + s2 * b1 - b2, b1
         return yv, cwv[0] + s * b1 - b2
 
-    def make_rhs(mode, active):
+    def make_rhs(mode, active, Tl):
         ts_a, ts_c = modes_def[mode]["ts"]
         tsl = [float(v) for v in ts_a]
         ts_wm, ts_wl, ts_thd = tsl[WM], tsl[WL], tsl[THD]
@@ -338,7 +339,7 @@ def simulate_oracle(params: dict, variant: str, gains: tuple, backlash_model: st
             el = r0 - wl
             return np.array([
                 (Tm - bm * wm - Ts) / Jm,
-                (Ts - bl * wl) / Jl,
+                (Ts - bl * wl - Tl) / Jl,
                 wm - wl,
                 (wm - wl + kc * (thd - thb)) if play else 0.0,
                 r0 - wm,
@@ -354,6 +355,9 @@ def simulate_oracle(params: dict, variant: str, gains: tuple, backlash_model: st
     if Td > 0:
         nk = int(math.floor(T / Td + 1e-9))
         bps = [j * Td for j in range(1, nk + 1) if j * Td < T]
+    if load_nm != 0.0:
+        # the load step and its echoes through the delay (the state's slope kinks there)
+        bps += [load_time + j * Td for j in range(kink_delays + 1) if 0 < load_time + j * Td < T]
     bps.append(T)
     heapq.heapify(bps)
     BP_MERGE = 1e-12
@@ -376,7 +380,8 @@ def simulate_oracle(params: dict, variant: str, gains: tuple, backlash_model: st
         if t_bound > T:
             t_bound = T
         active = Td > 0 and t >= Td * (1 - 1e-12)
-        rhs = make_rhs(mode, active)
+        loaded = load_nm != 0.0 and t >= load_time - BP_MERGE
+        rhs = make_rhs(mode, active, load_nm if loaded else 0.0)
         guards = [(np.asarray(a, float), float(cst), tgt) for (a, cst, tgt) in modes_def[mode]["guards"]]
         ts_a, ts_c = modes_def[mode]["ts"]
         fs = None
