@@ -33,7 +33,10 @@ simulation: a cross-check, not an optimiser's engine.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -224,7 +227,27 @@ def _integrator(key, n_out, dt, last, reltol, abstol, max_events):
         "reltol": reltol, "abstol": abstol, "max_num_steps": 1_000_000,
         "transition": B.transition, "max_events": int(max_events), "event_tol": 1e-14,
     }
-    return ca.integrator("casadi_engine_" + "_".join(map(str, key)), PLUGIN, B.dae, 0.0, grid, opts)
+    with _without_event_notice():
+        return ca.integrator("casadi_engine_" + "_".join(map(str, key)), PLUGIN, B.dae, 0.0, grid, opts)
+
+
+EVENT_NOTICE = "Event support is experimental"  # CasADi's warning on building every integrator with events
+
+
+@contextlib.contextmanager
+def _without_event_notice():
+    """Drop CasADi's :data:`EVENT_NOTICE` (written to ``sys.stderr`` per integrator built); pass the rest on.
+
+    The notice is not shown at all: the user cannot act on it, and the measured
+    limits of the event support are documented in this module's docstring.
+    """
+    caught = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(caught):
+            yield
+    finally:
+        rest = [line for line in caught.getvalue().splitlines(keepends=True) if EVENT_NOTICE not in line]
+        sys.stderr.write("".join(rest))
 
 
 def _call(F, X0, P):

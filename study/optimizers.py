@@ -5,6 +5,12 @@ Every optimiser sees the same :class:`~study.objective.CachedObjective`
 Table 2's population times generations). All are seeded from
 ``SeedSequence(seed)``.
 
+The budget is a hard limit on the baselines: the objective's
+``n_simulations`` (distinct gain sets evaluated) never exceeds it; a batch
+that would go past it is cut to the simulations left, and the run ends there.
+The GA is not budgeted: its cost is set by its settings, at most
+``population * (generations + 1)`` simulations (Table 2: 4040).
+
 ========================  ==========================================================
 ``ga``                    the paper's GA (:mod:`study.ga`), reading ``haupt`` or ``matlab``
 ``de``                    ``scipy.optimize.differential_evolution``, 40 per generation, batched
@@ -33,7 +39,11 @@ class _Budget(Exception):
 
 
 class _Tracker:
-    """Wraps the objective: enforces the budget, keeps the best and a history per batch."""
+    """Wraps the objective: enforces the budget, keeps the best and a history per batch.
+
+    A batch of more gain sets than simulations left is cut to its first ones
+    (each costs at most one simulation), evaluated, and the run stopped.
+    """
 
     def __init__(self, f: CachedObjective, budget: int, lo, hi):
         self.f, self.budget, self.lo, self.hi = f, budget, lo, hi
@@ -41,22 +51,28 @@ class _Tracker:
 
     def __call__(self, G):
         G = np.clip(np.atleast_2d(np.asarray(G, dtype=float)), self.lo, self.hi)
-        if self.f.n_simulations >= self.budget:
+        left = self.budget - self.f.n_simulations
+        if left <= 0:
             raise _Budget
-        J = self.f(G)
+        cut = G.shape[0] > left
+        J = self.f(G[:left])
         i = int(np.argmin(J))
         if J[i] < self.best_J:
             self.best_J, self.best_g = float(J[i]), G[i].copy()
         self.rows.append(history_row(len(self.rows), J, self.best_g, self.best_J, self.f))
+        if cut:
+            raise _Budget
         return J
 
 
 def run_optimizer(name: str, f: CachedObjective, settings: GASettings, seed: int, budget: int = 4000) -> GAResult:
-    """Run optimiser ``name`` on ``f`` within ``budget`` simulations; same result type as the GA."""
+    """Run optimiser ``name`` on ``f`` within ``budget`` simulations (the GA: its own settings); a GAResult."""
     if name not in OPTIMIZERS:
         raise StudyError(f"unknown optimiser {name!r}; use one of {', '.join(OPTIMIZERS)}")
     if name == "ga":
         return run_ga(f, settings, seed)
+    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
+        raise StudyError(f"the budget must be a whole number of simulations >= 1, got {budget!r}")
     t0 = time.perf_counter()
     lo, hi = np.array(settings.lower, float), np.array(settings.upper, float)
     tr = _Tracker(f, budget, lo, hi)
@@ -68,7 +84,7 @@ def run_optimizer(name: str, f: CachedObjective, settings: GASettings, seed: int
             npop = settings.population
             differential_evolution(
                 lambda X: tr(X.T), list(zip(lo, hi)), popsize=max(1, npop // len(GENES)),
-                maxiter=max(1, budget // npop - 1), seed=rng, polish=False, vectorized=True, updating="deferred",
+                maxiter=max(1, -(-budget // npop)), seed=rng, polish=False, vectorized=True, updating="deferred",
                 init="random", tol=0.0, atol=0.0,
             )
         elif name == "nelder-mead":
@@ -77,7 +93,7 @@ def run_optimizer(name: str, f: CachedObjective, settings: GASettings, seed: int
             starts = 10
             for x0 in lo + (hi - lo) * rng.random((starts, len(GENES))):
                 minimize(lambda x: float(tr(x)[0]), x0, method="Nelder-Mead", bounds=list(zip(lo, hi)),
-                         options={"maxfev": budget // starts, "xatol": 1e-10, "fatol": 1e-12})
+                         options={"maxfev": max(1, budget // starts), "xatol": 1e-10, "fatol": 1e-12})
         elif name == "cma":
             import cma
 

@@ -33,10 +33,13 @@ from .plant import GAIN_NAMES, STATE_NAMES
 from .scenario import Scenario
 
 DIAGNOSTIC_KEYS = ("n_switches", "diverged", "t_diverged_s", "chattering")
+# largest gain accepted: ten decades above any drive's (Table 3's are below 100); near 1e300 the loop
+# matrix's products overflow and its poles cannot be computed
+MAX_GAIN = 1e12
 
 
 def check_gains(gains) -> np.ndarray:
-    """Validate gain sets: finite, non-negative, four per set; returns shape (n, 4) with n >= 1."""
+    """Validate gain sets: finite, in ``[0, MAX_GAIN]``, four per set; returns shape (n, 4) with n >= 1."""
     try:
         G = np.array(gains, dtype=float)
     except (TypeError, ValueError):
@@ -50,6 +53,8 @@ def check_gains(gains) -> np.ndarray:
         raise StudyError("gains must be finite (no NaN or inf)")
     if np.any(G < 0):
         raise StudyError("gains must be >= 0 (SPEC: positivity of controller gains)")
+    if np.any(G > MAX_GAIN):
+        raise StudyError(f"gains must be at most {MAX_GAIN:g} (study.simulation.MAX_GAIN), got {G.max():g}")
     return G
 
 
@@ -69,7 +74,12 @@ def linear_stable(model: Model, variant: str, G: np.ndarray) -> np.ndarray:
 
 
 def finalise(acc, flags: int, n_switches: int, scenario: Scenario, stable_lin: bool) -> dict:
-    """SPEC section 7 metrics plus the engine's diagnostics (:data:`DIAGNOSTIC_KEYS`)."""
+    """SPEC section 7 metrics plus the engine's diagnostics (:data:`DIAGNOSTIC_KEYS`).
+
+    A value SPEC calls null is ``None`` here (and ``null`` in the JSON), ``t_diverged_s``
+    included (``None`` unless the response diverged); :func:`evaluate`'s DataFrame holds
+    NaN in the same places.
+    """
     diverged = bool(flags & DIVERGED)
     out = from_accumulator(acc, scenario.r0, diverged=diverged, stable=stable_lin)
     out.update({
@@ -112,7 +122,8 @@ class Response:
     switch_times : ndarray
         Every mode switch, s; ``switch_modes`` the mode entered.
     metrics : dict
-        SPEC section 7 plus ``n_switches``, ``diverged``, ``t_diverged_s``, ``chattering``.
+        SPEC section 7 plus ``n_switches``, ``diverged``, ``t_diverged_s``, ``chattering``;
+        ``None`` where SPEC says null (``t_diverged_s`` unless diverged), NaN in :func:`evaluate`.
     params : dict
         Everything used: model, variant, backlash reading, horizon, r0, gains, engine.
     """
