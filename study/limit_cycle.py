@@ -148,6 +148,16 @@ def biased_df(amplitude, alpha: float, k: float, torque: float):
     return deadzone_df(amplitude, alpha, B), B
 
 
+def mean_transmitted_torque(plant, r0: float) -> float:
+    """The mean of ``Ts`` in any periodic solution at the speed ``r0`` (rad/s): the load's damping torque ``bl r0``, N m."""
+    return plant.bl * r0
+
+
+def amplitude_range(plant, alpha: float, r0: float) -> tuple[float, float]:
+    """Amplitudes (rad) scanned for harmonic balance: from where the gear first leaves the edge to :data:`AMPLITUDE_SPAN` alpha."""
+    return max(abs(mean_transmitted_torque(plant, r0)) / plant.k, 1e-6 * alpha), AMPLITUDE_SPAN * alpha
+
+
 # ---------------------------------------------------------------- harmonic balance
 
 @dataclass(frozen=True)
@@ -215,7 +225,7 @@ def predict_limit_cycles(model=None, variant=None, gains=None, backlash_model=No
     if sc.dynamics == "none":
         return []
     plant, alpha = model.plant, sc.alpha
-    torque = plant.bl * sc.r0  # the mean transmitted torque of any periodic solution
+    torque = mean_transmitted_torque(plant, sc.r0)
 
     def G(w):
         return frequency.backlash_loop_response(plant, sc.variant, g, w)
@@ -223,7 +233,7 @@ def predict_limit_cycles(model=None, variant=None, gains=None, backlash_model=No
     def N(a):
         return biased_df(a, alpha, plant.k, torque)[0]
 
-    a_lo = max(abs(torque) / plant.k, 1e-6 * alpha)  # below it the gear never leaves the edge: N = 1
+    a_lo, a_hi = amplitude_range(plant, alpha, sc.r0)  # below a_lo the gear never leaves the edge: N = 1
     out = []
     for w in frequency.real_axis_crossings(G, frequency.omega_grid()):
         gw = G(np.array([w]))[0]
@@ -232,7 +242,7 @@ def predict_limit_cycles(model=None, variant=None, gains=None, backlash_model=No
             continue
         dw = 1e-6 * w
         dG = (G(np.array([w + dw]))[0] - G(np.array([w - dw]))[0]) / (2 * dw)
-        for a in _amplitude_roots(lambda x, t=target: N(x) - t, a_lo, AMPLITUDE_SPAN * alpha, N_AMPLITUDES):
+        for a in _amplitude_roots(lambda x, t=target: N(x) - t, a_lo, a_hi, N_AMPLITUDES):
             da = 1e-5 * a
             dN = (N(a + da) - N(a - da)) / (2 * da)
             # Loeb: U_A V_w - U_w V_A > 0 with U + jV = 1 + N G; at G = -1/N it is -N'(A) Im G'(w)
