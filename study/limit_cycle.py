@@ -34,17 +34,20 @@ the same describing function. It differs from the dead zone only in when the
 gear leaves the edge (when the contact torque reaches zero, a phase lead of about
 ``atan(c w / k)``, 3 deg at 166 rad/s) and in the shaft's relaxation in the play
 (time constant ``c/k``, 0.3 ms); both are small at the frequencies found here, and
-the two models' simulated cycles agree to about 1e-4 (see the tests).
+the two models' simulated cycles agree within 0.2 % in amplitude and 0.02 % in
+frequency (tests/test_limit_cycle.py).
 
-Where it fails: the describing function assumes ``theta_d`` close to a sinusoid
-about a slowly varying bias; a one-sided rattle is a clipped wave, and its
-amplitude is predicted some 10 % low (see the tests). Stability is judged by
-Loeb's criterion on ``1 + N(A, B(A)) G(jw)``, with the bias following the
-amplitude; it is local and says nothing of the basin: a stable cycle may exist
-while the step from rest diverges (it starts in the middle of the play, far
-from the cycle). When the loop with the gear out of mesh is itself unstable
-(``G`` has poles in the right half-plane) no bounded cycle is to be expected and
-none is sought beyond the harmonic balance.
+Where it fails. (1) The describing function assumes ``theta_d`` close to a
+sinusoid about a slowly varying bias; the one-sided rattle is clipped at the
+edge for part of its period, and its amplitude comes out 0.5-1.6 % low, its
+frequency within 0.06 % (the (kp, ki) maps of pi and parallel). (2) Loeb's
+criterion on ``1 + N(A, B(A)) G(jw)``, with the bias following the amplitude, is
+local: it says nothing of the basin, and a stable rattle exists (kp at 1.5 times
+Table 3's, pi) where the step from rest, which starts in the middle of the play,
+lies outside the unstable cycle around it and diverges. (3) When the loop with
+the gear out of mesh is itself unstable (``G`` has poles in the right
+half-plane, e.g. pi with twice Table 3's kp) the crossing near the resonance is
+gone and nothing is predicted; the simulation diverges.
 
 Simulation
 ----------
