@@ -1,5 +1,6 @@
 """The notebooks run headless, top to bottom, on this interpreter's kernel, and say what they should."""
 
+import ast
 import json
 import math
 import os
@@ -20,6 +21,7 @@ from study.objective import CachedObjective
 ROOT = Path(__file__).resolve().parent.parent
 EXPLORE = ROOT / "notebooks" / "explore.ipynb"
 REPRODUCE = ROOT / "notebooks" / "reproduce.ipynb"
+INTERACTIVE = ROOT / "notebooks" / "interactive.ipynb"
 KERNEL = "backlash-study-tests"
 CELL_TIMEOUT_S = 300
 # the explore notebook's defaults (its parameters cell) and the GA size the test gives it
@@ -98,6 +100,59 @@ def test_explore_notebook_runs(kernel, monkeypatch):
     # the figures were drawn inline (the Agg backend chosen by study.plotting did not swallow them)
     images = [o for c in nb.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
     assert len(images) >= 6, f"only {len(images)} figures displayed"
+
+
+def check_interactive(nb: nbformat.NotebookNode) -> None:
+    """The executed interactive notebook showed what ``study.simulate`` gives for its default and moved controls."""
+    model = study.load_model()
+    # the default response, drawn once as cell output: Table 3 gains, pi, physical backlash of 1 deg, 5 s
+    default = stdout(nb, "default")
+    ref = study.simulate(model, variant="pi", gains=model.published_gains, backlash_model="physical",
+                         backlash_deg=1.0, horizon=5.0).metrics
+    assert printed_float(default, "ITAE") == pytest.approx(ref["itae"], rel=1e-12)
+    assert printed_float(default, "overshoot") == pytest.approx(ref["overshoot_pct"], rel=1e-12)
+    cell = next(c for c in nb.cells if "default" in c.get("metadata", {}).get("tags", []))
+    assert any("image/png" in o.get("data", {}) for o in cell.outputs), "the default response drew no figure"
+
+    # the controls moved (kp 30, parallel, 2 deg): what the notebook shows is the simulation of those settings
+    check = stdout(nb, "check")
+    found = re.search(r"settings = (\{.*\})", check)
+    assert found, check
+    assert ast.literal_eval(found.group(1)) == {
+        "kp": 30.0, "ki": model.published_gains[1], "kp1": model.published_gains[2], "kd1": model.published_gains[3],
+        "variant": "parallel", "backlash_model": "physical", "backlash_deg": 2.0, "horizon": 5.0}
+    moved = study.simulate(model, variant="parallel", gains=(30.0, *model.published_gains[1:]),
+                           backlash_model="physical", backlash_deg=2.0, horizon=5.0).metrics
+    for key in ("itae", "overshoot_pct", "rise_time_s", "settling_time_s"):
+        assert printed_float(check, key) == pytest.approx(moved[key], rel=1e-12), key
+    assert "stable = True" in check and moved["stable"]
+    assert moved["itae"] != pytest.approx(ref["itae"], rel=1e-3)  # the move changed the response
+
+    # the redraw was timed, and a simulation is part of it
+    timing = stdout(nb, "timing")
+    redraw_ms, simulate_ms = printed_float(timing, "one redraw"), printed_float(timing, "simulation")
+    assert 0 < simulate_ms < redraw_ms < CELL_TIMEOUT_S * 1e3
+
+
+def test_interactive_notebook_runs(kernel):
+    nb = execute(INTERACTIVE, kernel)
+    check_interactive(nb)
+    assert stdout(nb, "setup") == "", "the sliders' package should be installed in the test environment"
+    # the panel of controls was displayed (the check cell moved them and asserted that the image was redrawn)
+    views = [o for c in nb.cells for o in c.get("outputs", []) if "application/vnd.jupyter.widget-view+json" in o.get("data", {})]
+    assert len(views) == 1, f"expected the one panel of controls, found {len(views)} widget views"
+
+
+@pytest.mark.slow
+def test_interactive_notebook_without_ipywidgets(kernel, monkeypatch, tmp_path):
+    """Without ipywidgets the notebook says what to install, in one line, and still shows and checks the responses."""
+    (tmp_path / "ipywidgets.py").write_text(
+        "raise ModuleNotFoundError(\"No module named 'ipywidgets' (blocked by the test)\", name='ipywidgets')\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")])))
+    nb = execute(INTERACTIVE, kernel)
+    setup = stdout(nb, "setup").splitlines()
+    assert len(setup) == 1 and "pip install 'backlash-study[notebooks]'" in setup[0], setup
+    check_interactive(nb)
 
 
 def test_reproduce_notebook_runs(kernel, monkeypatch, tmp_path):
