@@ -414,6 +414,7 @@ def summarise_monte_carlo(df: pd.DataFrame) -> pd.DataFrame:
         ``share_meets_limit``, ``share_stable``, ``share_meets_and_stable``,
         ``share_diverged``, ``itae_mean``, ``itae_median``, ``itae_p95``,
         ``itae_worst`` (rad s, over the samples that did not diverge),
+        ``itae_worst_ok`` (over those that meet the limit and are stable),
         ``overshoot_max_pct``, ``settling_time_max_s`` (NaN if a sample did not settle).
     """
     rows = []
@@ -427,6 +428,7 @@ def summarise_monte_carlo(df: pd.DataFrame) -> pd.DataFrame:
             "share_meets_and_stable": (meets & stable).mean(), "share_diverged": d["diverged"].to_numpy(bool).mean(),
             "itae_mean": fin.mean() if fin.size else np.nan, "itae_median": np.median(fin) if fin.size else np.nan,
             "itae_p95": np.percentile(fin, 95) if fin.size else np.nan, "itae_worst": fin.max() if fin.size else np.nan,
+            "itae_worst_ok": itae[meets & stable].max() if (meets & stable).any() else np.nan,
             "overshoot_max_pct": np.nanmax(d["overshoot_pct"].to_numpy(float)) if fin.size else np.nan,
             "settling_time_max_s": settle.max() if np.all(np.isfinite(settle)) else np.nan,
         })

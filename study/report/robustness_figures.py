@@ -87,7 +87,8 @@ def fig_heatmap(df: pd.DataFrame, x: str, y: str, metric: str = "overshoot_pct",
                 marks: dict | None = None):
     """A metric over two parameters (e.g. :func:`study.robustness.backlash_gain_map`, ``backlash_deg`` x ``gain_scale``).
 
-    Cells that diverged (NaN) are grey; the contour of the overshoot limit is
+    Cells that diverged (NaN) are grey, those whose linearised loop is
+    unstable (``stable`` false) are marked x; the contour of the overshoot limit is
     drawn when ``limit_pct`` is given (solid: metric's limit when it is the
     overshoot; otherwise the boundary of ``meets_overshoot_limit``). ``marks``:
     name -> (x, y) points to annotate (e.g. the nominal plant or Table 3's gains).
@@ -112,12 +113,15 @@ def fig_heatmap(df: pd.DataFrame, x: str, y: str, metric: str = "overshoot_pct",
         ax.contour(xs, ys, np.nan_to_num(field, nan=level + 1.0), levels=[level], colors="tab:red", linewidths=1.2)
         ax.plot([], [], color="tab:red", label=f"overshoot limit {limit_pct:g} %")
         ax.legend(loc="upper right", fontsize=8)
+    if "stable" in df:
+        unstable = df[~df["stable"].astype(bool)]
+        ax.plot(unstable[x], unstable[y], "x", color="w", ms=5, mew=1.0, ls="none")
     for mname, (mx, my) in (marks or {}).items():
         ax.plot(mx, my, "w*", ms=10, mec="k")
         ax.annotate(mname, (mx, my), textcoords="offset points", xytext=(6, 4), fontsize=8, color="w")
     ax.set_xlabel(label(x))
     ax.set_ylabel(label(y))
-    ax.set_title("grey: diverged", fontsize=9)
+    ax.set_title("grey: diverged; x: linearised loop unstable", fontsize=9)
     return fig
 
 
