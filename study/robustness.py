@@ -59,6 +59,7 @@ INERTIA_RATIO = "inertia-ratio"
 SWEEP_NAMES = (BACKLASH, *PLANT_PARAMS, INERTIA_RATIO)
 SWEEP_ALIASES = {"Jl/Jm": INERTIA_RATIO, "backlash_deg": BACKLASH, "inertia_ratio": INERTIA_RATIO}
 MAX_SWEEP_POINTS = 1000  # a plant parameter costs one discretisation (about 40 ms) per point: 40 s at the limit
+DEFAULT_SPREAD = 0.2  # relative half-width of the Monte Carlo draws (issue 9: +-20 %)
 MAX_MONTE_CARLO_SAMPLES = 10**6  # about 10 h on one core; beyond, a typo is likelier
 MEETS = "meets_overshoot_limit"
 DEFAULT_GAINS_NAME = "table3"  # the name of Table 3's gains when no gains are given
@@ -329,7 +330,7 @@ def backlash_gain_map(model: Model, variant: str | None, gains, backlash_degs, g
 
 # ------------------------------------------------------------------------------------------------------ Monte Carlo
 
-def sample_plants(model: Model, n: int, spread: float = 0.2, seed: int = 0) -> list[Model]:
+def sample_plants(model: Model, n: int, spread: float = DEFAULT_SPREAD, seed: int = 0) -> list[Model]:
     """``n`` models whose Table 1 parameters are each drawn uniformly within +-``spread`` of ``model``'s.
 
     Seeded (``numpy.random.default_rng(seed)``), one row of draws per sample in
@@ -363,7 +364,7 @@ def _sample_rows(models: list[Model], first: int, scenario: Scenario, sets: dict
     return assemble(frames, leading, sets, overshoot_limit_pct(models[0]))
 
 
-def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread: float = 0.2, seed: int = 0, *,
+def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread: float = DEFAULT_SPREAD, seed: int = 0, *,
                 scenario: Scenario | None = None, backlash_model: str | None = None, backlash_deg: float | None = None,
                 horizon: float | None = None, r0: float | None = None, play: str | None = None, engine="exact",
                 workers: int = 1) -> pd.DataFrame:
@@ -547,7 +548,7 @@ def row_keys(scenario: Scenario) -> list[str]:
 
 
 def robustness_report(model: Model, variant: str | None = None, gains=None, *, sweep_spec=None,
-                      monte_carlo_n: int | None = None, spread: float = 0.2, seed: int = 0, workers: int = 1,
+                      monte_carlo_n: int | None = None, spread: float = DEFAULT_SPREAD, seed: int = 0, workers: int = 1,
                       scenario: Scenario | None = None, backlash_model: str | None = None, backlash_deg: float | None = None,
                       horizon: float | None = None, r0: float | None = None, play: str | None = None,
                       engine="exact") -> dict:
