@@ -101,6 +101,34 @@ def check_writable(path) -> Path:
     return path
 
 
+def check_folder(path) -> Path:
+    """Check, before any work and without creating anything, that folder ``path`` can take files.
+
+    It is a writable folder, or it does not exist yet and its nearest existing
+    ancestor is a writable folder (it is then created when the first file is written).
+
+    Raises
+    ------
+    StudyError
+        One line naming the folder and the reason.
+    """
+    if str(path).strip() == "":
+        raise StudyError("an output folder is empty; name a folder")
+    folder = Path(path)
+    base = folder
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise StudyError(f"cannot write into {folder}: {base} is a file, not a folder; choose another path")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=base, prefix=".probe.", suffix=".tmp")
+    except OSError as exc:
+        raise StudyError(f"cannot write into {folder}: {_reason(base / 'x', exc)}; choose another path") from None
+    os.close(fd)
+    os.unlink(tmp)
+    return folder
+
+
 def atomic_write(path, write, make_dirs: bool = False) -> None:
     """Call ``write(tmp_path)``, then rename the temporary file onto ``path``.
 

@@ -12,11 +12,23 @@ Output folder::
 
     runs/<key>.json        one finished run (gains, metrics, objective, seed, ...)
     histories/<key>.csv    per-generation record of the run
+    superseded/<key>.<hash>.json, .csv
+                           finished runs of other settings, model or code, set aside
     results.parquet/.csv   the tidy table, one row per run (columns: RESULT_COLUMNS)
     manifest.json          model file hash, code version, package versions, settings
+    .lock                  held while a campaign runs on the folder
+
+Finished work is never lost: a run whose stored hash differs from the one
+asked for (another ``--generations``, model file or engine) is moved to
+``superseded/`` under its hash before the new result takes its place, and
+is moved back, not recomputed, when the campaign asks for it again.
+``superseded/`` may be deleted by hand at any time.
 
 The executor is local worker processes (``workers``) or a Dask distributed
-cluster (``scheduler``); the results are the same bit for bit.
+cluster (``scheduler``, reached within :data:`SCHEDULER_TIMEOUT_S`); the
+results are the same bit for bit. A worker that dies, or a scheduler that
+cannot be reached, is a :class:`~study.errors.ToolError`; the runs finished
+before it are on disk and the same command resumes.
 """
 
 from __future__ import annotations
@@ -30,6 +42,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -37,8 +50,8 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
-from .atomic import atomic_write, atomic_write_text
-from .errors import StudyError
+from .atomic import atomic_write, atomic_write_text, check_folder, move, write_error
+from .errors import StudyError, ToolError
 from .ga import READINGS, GASettings
 from .model_spec import load_model
 from .objective import GENES, CachedObjective, Objective
@@ -67,6 +80,7 @@ class RunSpec:
     seed: int
     horizon: float
     budget: int
+    r0: float = 1.0
 
     @property
     def key(self) -> str:
@@ -87,6 +101,8 @@ def parse_list(text: str, allowed=None, name="value") -> list[str]:
 
 
 MAX_RUNS = 100_000  # runs of one campaign: at a few seconds each, days of compute; beyond, a typo is likelier
+SCHEDULER_TIMEOUT_S = 10.0  # how long to try to reach a Dask scheduler before giving up
+SUPERSEDED = "superseded"  # the sub-folder of finished runs that other settings replaced
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -160,7 +176,7 @@ def execute_run(spec: RunSpec, settings: GASettings) -> dict:
     """Run one task: pure in its arguments, so any worker gives the same result."""
     model = load_model(spec.model_path)
     scenario = Scenario.from_model(model, variant=spec.variant, backlash_model=spec.backlash_model,
-                                   backlash_deg=spec.backlash_deg, play=spec.play, horizon=spec.horizon)
+                                   backlash_deg=spec.backlash_deg, play=spec.play, horizon=spec.horizon, r0=spec.r0)
     objective = Objective.from_model(model)
     s = GASettings(**{**asdict(settings), "reading": spec.ga})
     res = run_optimizer(spec.optimizer, CachedObjective(model, scenario, objective), s, spec.seed, spec.budget)
@@ -197,26 +213,74 @@ def _die_with_parent(parent_pid: int) -> None:
             os._exit(1)
 
 
-def _store(out: Path, spec: RunSpec, h: str, result: dict) -> dict:
-    hist = pd.DataFrame(result["history"])
-    hist.insert(0, "key", spec.key)
-    _atomic_frame(hist, out / "histories" / f"{spec.key}.csv", "csv")
-    rec = {"hash": h, "row": result["row"]}
-    atomic_write_text(out / "runs" / f"{spec.key}.json", json.dumps(rec, allow_nan=False, indent=1))
-    return result["row"]
+def _files(out: Path, key: str) -> tuple[Path, Path]:
+    """The run file and the history file of the run stored under ``key``."""
+    return out / "runs" / f"{key}.json", out / "histories" / f"{key}.csv"
 
 
-def _load_done(out: Path, spec: RunSpec, h: str):
-    path = out / "runs" / f"{spec.key}.json"
-    if not path.exists():
-        return None
+def _set_aside_files(out: Path, key: str, h: str) -> tuple[Path, Path]:
+    """Where a superseded run of hash ``h`` is kept."""
+    return out / SUPERSEDED / f"{key}.{h}.json", out / SUPERSEDED / f"{key}.{h}.csv"
+
+
+def _read_run(path: Path):
+    """The record of a finished run file (``hash``, ``row``), or None if missing or unreadable."""
     try:
         rec = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError):
         return None
-    if rec.get("hash") != h or not (out / "histories" / f"{spec.key}.csv").exists():
-        return None
-    return rec["row"]
+    return rec if isinstance(rec, dict) and "hash" in rec and "row" in rec else None
+
+
+def _set_aside(out: Path, key: str, h: str | None = None) -> bool:
+    """Move the finished run stored under ``key`` (if any, and of a hash other than ``h``) into ``superseded/``.
+
+    Returns True if a run was moved.
+
+    The history goes first: a kill between the two moves leaves the run file,
+    which the next store moves after it.
+    """
+    run, hist = _files(out, key)
+    rec = _read_run(run)
+    if rec is None or rec["hash"] == h:
+        return False  # nothing finished there (a torn file is not work to keep), or this very run
+    kept_run, kept_hist = _set_aside_files(out, key, str(rec["hash"]))
+    if hist.exists():
+        move(hist, kept_hist)
+    move(run, kept_run)
+    return True
+
+
+def _store(out: Path, spec: RunSpec, h: str, result: dict) -> tuple[dict, bool]:
+    """Write a finished run; returns its row and whether an older run of the key was set aside for it."""
+    hist = pd.DataFrame(result["history"])
+    hist.insert(0, "key", spec.key)
+    set_aside = _set_aside(out, spec.key, h)
+    run_path, hist_path = _files(out, spec.key)
+    _atomic_frame(hist, hist_path, "csv")
+    rec = {"hash": h, "row": result["row"]}
+    atomic_write_text(run_path, json.dumps(rec, allow_nan=False, indent=1))
+    return result["row"], set_aside
+
+
+def _load_done(out: Path, spec: RunSpec, h: str) -> tuple[dict | None, bool]:
+    """The row of the run of ``spec`` with hash ``h`` if it is on disk (stored or set aside), else None.
+
+    A run found in ``superseded/`` is moved back into place; the second value
+    says whether the run stored there before was set aside for it.
+    """
+    run, hist = _files(out, spec.key)
+    rec = _read_run(run)
+    if rec is not None and rec["hash"] == h and hist.exists():
+        return rec["row"], False
+    kept_run, kept_hist = _set_aside_files(out, spec.key, h)
+    rec = _read_run(kept_run)
+    if rec is None or rec["hash"] != h or not kept_hist.exists():
+        return None, False
+    moved = _set_aside(out, spec.key, h)  # the run now stored there is kept in its turn
+    move(kept_hist, hist)
+    move(kept_run, run)
+    return rec["row"], moved
 
 
 def package_versions() -> dict:
@@ -234,17 +298,25 @@ def package_versions() -> dict:
 
 def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physical",), backlash_degs=(1.0,),
                  plays=("total",), gas=("haupt",), optimizers=("ga",), seeds=(0,), horizon=None, budget=None,
-                 workers=1, scheduler=None, progress=True, ga_overrides=None) -> pd.DataFrame:
+                 workers=1, scheduler=None, progress=True, ga_overrides=None, r0=None) -> pd.DataFrame:
     """Run (or resume) a campaign into folder ``out``; return the tidy results table.
+
+    ``horizon`` (s) and ``r0`` (rad/s) default to the model file's; ``ga_overrides``
+    are :class:`~study.ga.GASettings` fields (population, generations, mutation_rate,
+    selection_rate, lower, upper). The manifest's ``n_computed_now`` and
+    ``n_set_aside_now`` count the runs computed and the stored runs of other
+    hashes moved to ``superseded/`` by this call.
 
     Raises
     ------
     StudyError
         On bad settings, before anything is written.
+    ToolError
+        A scheduler that cannot be reached (before anything is written) or a worker that died.
     """
     model = load_model(model_path)
     for v, b, d, p in itertools.product(variants, backlash_models, backlash_degs, plays):
-        Scenario.from_model(model, variant=v, backlash_model=b, backlash_deg=d, play=p, horizon=horizon)
+        Scenario.from_model(model, variant=v, backlash_model=b, backlash_deg=d, play=p, horizon=horizon, r0=r0)
     for g in gas:
         if g not in READINGS:
             raise StudyError(f"unknown GA reading {g!r}; use one of {', '.join(READINGS)}")
@@ -254,7 +326,8 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
     if workers < 1:
         raise StudyError(f"--workers must be >= 1, got {workers}")
     settings = GASettings.from_model(model, **(ga_overrides or {}))
-    horizon = float(model.horizon if horizon is None else horizon)
+    base = Scenario.from_model(model, horizon=horizon, r0=r0)
+    horizon, r0 = base.horizon, base.r0
     budget = int(model.ga.get("budget", 4000) if budget is None else budget)
     specs = []
     for v in variants:
@@ -265,30 +338,59 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
                         for g in (gas if o == "ga" else gas[:1]):
                             for sd in seeds:
                                 specs.append(RunSpec(str(Path(model.path).resolve()), v, b, float(d), pl, g, o,
-                                                     int(sd), horizon, budget))
+                                                     int(sd), horizon, budget, r0))
     if len(specs) > MAX_RUNS:
         raise StudyError(f"the campaign has {len(specs)} runs, above the limit of {MAX_RUNS}; split it")
-    out = _output_folder(out)
-    grid = {"horizon_s": horizon, "budget": budget,
+    out = _check_output_folder(out)
+    grid = {"horizon_s": horizon, "r0": r0, "budget": budget,
             "grid": {"variants": list(variants), "backlash_models": list(backlash_models),
                      "backlash_degs": list(backlash_degs), "plays": list(plays), "gas": list(gas),
                      "optimizers": list(optimizers), "seeds": list(seeds)}}
-    with _lock(out):
-        return _run_specs(out, specs, model, settings, workers, scheduler, progress, grid)
+    client = _connect(scheduler) if scheduler else None  # before the folder: an unreachable one leaves nothing
+    try:
+        _make_output_folder(out)
+        with _lock(out):
+            return _run_specs(out, specs, model, settings, workers, client, progress, grid | {"scheduler": scheduler})
+    finally:
+        if client is not None:
+            client.close()
 
 
-def _output_folder(out) -> Path:
-    """The campaign's folder, created (with ``runs/``) after the arguments were checked."""
+def _check_output_folder(out) -> Path:
+    """The campaign's folder: not empty, not a file (checked before anything is written)."""
     if str(out).strip() == "":
         raise StudyError("--out is empty; name the campaign's folder")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise StudyError(f"--out {out} is a file, not a folder; choose another --out")
+    return check_folder(out)
+
+
+def _make_output_folder(out: Path) -> None:
+    """Create the folder (with ``runs/``) and check that it takes files; a one-line error otherwise."""
     try:
         (out / "runs").mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise StudyError(f"cannot create the campaign folder {out}: {exc.strerror}; choose another --out") from None
-    return out
+        raise write_error(out / "runs", exc) from None
+
+
+def _connect(scheduler: str):
+    """A Dask client of ``scheduler``, reached within :data:`SCHEDULER_TIMEOUT_S`; one-line errors otherwise."""
+    import gc
+
+    from distributed import Client
+
+    try:
+        return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+    except ValueError as exc:  # the address itself: unknown scheme, bad port
+        problem: Exception = StudyError(f"--scheduler {scheduler!r} is not a Dask address ({exc}); "
+                                        "give one like tcp://HOST:8786")
+    except (OSError, TimeoutError) as exc:
+        problem = ToolError(f"cannot reach the Dask scheduler {scheduler} within {SCHEDULER_TIMEOUT_S:g} s "
+                            f"({exc}); start it, or run without --scheduler")
+    # the half-built client must go while its event loop still runs, or its close() stalls the exit
+    gc.collect()
+    raise problem
 
 
 class _lock:
@@ -317,14 +419,16 @@ class _lock:
         return False
 
 
-def _run_specs(out: Path, specs, model, settings, workers, scheduler, progress, grid) -> pd.DataFrame:
+def _run_specs(out: Path, specs, model, settings, workers, client, progress, grid) -> pd.DataFrame:
     """Run what is not on disk yet, store each run as it finishes, then the tables and the manifest."""
     code = _code_hash()
     hashes = {s.key: run_hash(s, model.fingerprint, settings, code) for s in specs}
     rows: dict[str, dict] = {}
     todo = []
+    n_set_aside = 0
     for s in specs:
-        done = _load_done(out, s, hashes[s.key])
+        done, moved = _load_done(out, s, hashes[s.key])
+        n_set_aside += moved
         if done is not None:
             rows[s.key] = done
         else:
@@ -336,38 +440,22 @@ def _run_specs(out: Path, specs, model, settings, workers, scheduler, progress, 
 
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", file=sys.stderr,
                    desc="campaign", dynamic_ncols=True)
+
+    def finished(spec, result):
+        nonlocal n_set_aside
+        rows[spec.key], moved = _store(out, spec, hashes[spec.key], result)
+        n_set_aside += moved
+        if bar:
+            bar.update(1)
+
     try:
-        if scheduler:
-            from distributed import Client
-
-            with Client(scheduler) as client:
-                futs = {client.submit(execute_run, s, settings, pure=False): s for s in todo}
-                from distributed import as_completed as das_completed
-
-                for fut in das_completed(list(futs)):
-                    s = futs[fut]
-                    rows[s.key] = _store(out, s, hashes[s.key], fut.result())
-                    if bar:
-                        bar.update(1)
+        if client is not None:
+            _run_dask(client, todo, settings, finished)
         elif workers == 1:
             for s in todo:
-                rows[s.key] = _store(out, s, hashes[s.key], execute_run(s, settings))
-                if bar:
-                    bar.update(1)
+                finished(s, execute_run(s, settings))
         else:
-            ex = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
-            try:
-                futs = {ex.submit(execute_run, s, settings): s for s in todo}
-                for fut in as_completed(futs):
-                    s = futs[fut]
-                    rows[s.key] = _store(out, s, hashes[s.key], fut.result())
-                    if bar:
-                        bar.update(1)
-            except BaseException:
-                # do not wait for the queued runs: what finished is on disk, a rerun resumes
-                ex.shutdown(wait=False, cancel_futures=True)
-                raise
-            ex.shutdown(wait=True)
+            _run_local(workers, todo, settings, finished, out)
     finally:
         if bar:
             bar.close()
@@ -379,11 +467,43 @@ def _run_specs(out: Path, specs, model, settings, workers, scheduler, progress, 
         "code_version": code_version(), "code_hash": code,
         "packages": package_versions(), "python": sys.version.split()[0], "machine": platform.platform(),
         "settings": asdict(settings), **grid,
-        "n_runs": len(specs), "n_computed_now": len(todo), "wall_s_now": time.perf_counter() - t0,
-        "workers": workers, "scheduler": scheduler,
+        "n_runs": len(specs), "n_computed_now": len(todo), "n_set_aside_now": n_set_aside,
+        "wall_s_now": time.perf_counter() - t0, "workers": workers,
     }
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1, default=str))
     return df
+
+
+def _run_local(workers: int, todo, settings, finished, out: Path) -> None:
+    """The runs on local worker processes that end with this one; a worker that dies is a ToolError."""
+    ex = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
+    try:
+        futs = {ex.submit(execute_run, s, settings): s for s in todo}
+        for fut in as_completed(futs):
+            finished(futs[fut], fut.result())
+    except BrokenProcessPool:
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise ToolError(f"a campaign worker process died (killed, or out of memory); the finished runs are in "
+                        f"{out}, the same command resumes") from None
+    except BaseException:
+        # do not wait for the queued runs: what finished is on disk, a rerun resumes
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown(wait=True)
+
+
+def _run_dask(client, todo, settings, finished) -> None:
+    """The runs on a Dask cluster; a worker lost there is a ToolError."""
+    from distributed import KilledWorker
+    from distributed import as_completed as das_completed
+
+    futs = {client.submit(execute_run, s, settings, pure=False): s for s in todo}
+    try:
+        for fut in das_completed(list(futs)):
+            finished(futs[fut], fut.result())
+    except KilledWorker as exc:
+        raise ToolError(f"Dask workers died running a campaign task ({exc}); the scheduler's log has the details, "
+                        "the same command resumes") from None
 
 
 def summarise(df: pd.DataFrame) -> pd.DataFrame:

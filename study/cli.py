@@ -1,7 +1,14 @@
 """The command line: ``backlash-study simulate ...`` (SPEC section 8).
 
-Bad input exits with status 2 and one line on standard error saying what is
-wrong and how to fix it; there is no traceback.
+Exit status (:mod:`study.errors`): 0 done; 2 bad input, with one line on
+standard error saying what is wrong and what to change; 1 a failure of the
+tool (an integrator, a disk, a worker, a scheduler) or a bug, with one line
+saying what failed and how to see the details (``--debug`` or
+``BACKLASH_STUDY_DEBUG=1`` print the traceback); 130 interrupted. There is
+never a raw traceback.
+
+A command is added in one place: a function ``cmd_x(args) -> int`` and a call
+of :func:`add_command` in :func:`build_parser` (which gives it ``--debug``).
 """
 
 from __future__ import annotations
@@ -9,26 +16,48 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
-from .atomic import atomic_write
-from .errors import StudyError
+from .atomic import atomic_write, check_writable
+from .errors import DEBUG_ENV, StudyError, run_guarded
 from .model_spec import BACKLASH_MODELS
 from .scenario import VARIANTS
 
 PROG = "backlash-study"
-
-
 PLOT_FORMATS = ("png", "svg", "pdf")
+# the step amplitudes accepted, rad/s: 1e6 rad/s is about ten million rpm; the squared-error metrics overflow
+# near 1e154 and the mode maps' series near 1e300, so the range is a property of the tool, not of drives
+R0_RANGE_RAD_S = (1e-6, 1e6)
+GAIN_FLAGS = ("--gains", "--lower", "--upper")
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
-        if "expected one argument" in message and any(f in message for f in ("--gains", "--lower", "--upper")):
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one-line StudyErrors (exit 2), not a usage block."""
+
+    def error(self, message):
+        if "expected one argument" in message and any(f in message for f in GAIN_FLAGS):
             message += "; a value starting with '-' needs '=', e.g. --gains=-1,2,3,4"
         raise StudyError(f"{message} (see '{self.prog} --help')")
+
+
+def add_command(sub, name: str, func, help_text: str) -> argparse.ArgumentParser:
+    """A subcommand ``name`` run by ``func(args)``, with the options every command has (``--debug``)."""
+    p = sub.add_parser(name, help=help_text, description=help_text)
+    p.set_defaults(func=func)
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help=f"print the traceback of a failure (also: {DEBUG_ENV}=1)")
+    return p
+
+
+# ---------------------------------------------------------------------------------------------- values
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid float value: {text!r}") from None
 
 
 def _gains(text: str):
@@ -43,22 +72,67 @@ def _gains(text: str):
         raise argparse.ArgumentTypeError(f"--gains must be numbers kp,ki,kp1,kd1; got {text!r}") from None
 
 
+def _bounds(text: str):
+    """``kp,ki,kp1,kd1`` search bounds: four finite numbers, none above the largest gain simulated."""
+    from .simulation import MAX_GAIN
+
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bounds must be 4 numbers kp,ki,kp1,kd1, got {text!r}") from None
+    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"bounds must be 4 finite numbers kp,ki,kp1,kd1, got {text!r}")
+    if max(vals) > MAX_GAIN:
+        raise argparse.ArgumentTypeError(f"bounds must be at most {MAX_GAIN:g} (the largest gain), got {text!r}")
+    return vals
+
+
+# ---------------------------------------------------------------------------------------------- options
+
+
 def _add_scenario(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variant", default="pi", help=f"controller structure: {', '.join(VARIANTS)} (default pi)")
     p.add_argument("--backlash-model", default=None,
                    help=f"backlash model: {', '.join(BACKLASH_MODELS)} (default: the model file's, physical)")
-    p.add_argument("--backlash-deg", type=float, default=None, help="backlash size in degrees (default 1)")
+    p.add_argument("--backlash-deg", type=_float, default=None, help="backlash size in degrees (default 1)")
     p.add_argument("--play", default="total", choices=["total", "half"],
                    help="reading of --backlash-deg: total play (alpha = deg/2, default) or half-play (alpha = deg)")
-    p.add_argument("--horizon", type=float, default=None, help="simulated time in s (default 5)")
-    p.add_argument("--r0", type=float, default=None, help="step amplitude in rad/s (default 1)")
+    _add_run_settings(p)
+
+
+def _add_run_settings(p: argparse.ArgumentParser) -> None:
+    lo, hi = R0_RANGE_RAD_S
+    p.add_argument("--horizon", type=_float, default=None, help="simulated time in s (default 5, at most 1e5)")
+    p.add_argument("--r0", type=_float, default=None, help=f"step amplitude in rad/s (default 1; {lo:g} to {hi:g})")
     p.add_argument("--model", default=None, help="model file (default models/paper.toml)")
 
 
+def _add_ga_knobs(p) -> None:
+    """Table 2's knobs and the search bounds, overriding the model file's ``[ga]``."""
+    p.add_argument("--population", type=int, default=None, help="override the GA population (Table 2: 40)")
+    p.add_argument("--generations", type=int, default=None, help="override the GA generations (Table 2: 100)")
+    p.add_argument("--mutation-rate", type=_float, default=None, help="override the mutation rate (Table 2: 0.2)")
+    p.add_argument("--selection-rate", type=_float, default=None,
+                   help="override the selection rate, the share kept each generation (Table 2: 0.5; haupt reading)")
+    p.add_argument("--lower", type=_bounds, default=None, metavar="KP,KI,KP1,KD1",
+                   help="lower search bounds (default: the model file's [ga] lower)")
+    p.add_argument("--upper", type=_bounds, default=None, metavar="KP,KI,KP1,KD1",
+                   help="upper search bounds (default: the model file's [ga] upper)")
+
+
+def ga_overrides(args) -> dict:
+    """The GASettings overrides of the parsed options (None: the model file's value)."""
+    return {"population": args.population, "generations": args.generations, "mutation_rate": args.mutation_rate,
+            "selection_rate": args.selection_rate, "lower": args.lower, "upper": args.upper}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="Reproduction of a GA-tuned PI + PD speed controller with gear backlash.")
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
-    sim = sub.add_parser("simulate", help="simulate one step response and print its metrics")
+    parser = OneLineParser(prog=PROG, description="Reproduction of a GA-tuned PI + PD speed controller with gear "
+                           "backlash. Exit status: 0 done, 2 bad input, 1 a failure of the tool.")
+    parser.add_argument("--debug", action="store_true", help=f"print the traceback of a failure (also: {DEBUG_ENV}=1)")
+    sub = parser.add_subparsers(dest="command", parser_class=OneLineParser)
+
+    sim = add_command(sub, "simulate", cmd_simulate, "simulate one step response and print its metrics")
     _add_scenario(sim)
     sim.add_argument("--gains", type=_gains, default=None,
                      help="kp,ki,kp1,kd1 (default: the paper's Table 3, 48.1875,96.7149,5.9591,0.5060)")
@@ -68,14 +142,19 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--csv", metavar="FILE", help="write the trajectory (t, wm, wl, Ts, Tm, u, mode, ...)")
     sim.add_argument("--plot", metavar="FILE.png", help="plot speeds and torques, periods in the play shaded "
                      "(format from the extension: .png, .svg, .pdf)")
-    tune = sub.add_parser("tune", help="run the paper's GA (or a baseline optimiser) once, seeded")
+
+    tune = add_command(sub, "tune", cmd_tune, "run the paper's GA (or a baseline optimiser) once, seeded")
     _add_scenario(tune)
-    _add_optimiser(tune)
+    tune.add_argument("--ga", default=None, help="GA reading: haupt (default) or matlab")
+    tune.add_argument("--optimizer", default="ga", help="ga (default), de, nelder-mead, cma, pymoo-ga")
+    tune.add_argument("--budget", type=int, default=None,
+                      help="simulations for a baseline optimiser, a hard limit (default 4000; not for the GA)")
+    _add_ga_knobs(tune)
     tune.add_argument("--seed", type=int, default=0, help="seed of the run (SeedSequence entropy, default 0)")
     tune.add_argument("--json", action="store_true", help="print one JSON object")
     tune.add_argument("--history", metavar="FILE", help="write the per-generation record (CSV)")
 
-    camp = sub.add_parser("campaign", help="a resumable grid of seeded runs into a folder")
+    camp = add_command(sub, "campaign", cmd_campaign, "a resumable grid of seeded runs into a folder")
     camp.add_argument("--variants", default="pi", help="comma list of variants (default pi)")
     camp.add_argument("--backlash-model", default="physical", help="comma list of backlash models")
     camp.add_argument("--backlash-deg", default="1", help="comma list of backlash sizes in degrees")
@@ -84,44 +163,94 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--optimizer", default="ga", help="comma list: ga, de, nelder-mead, cma, pymoo-ga")
     camp.add_argument("--seeds", default="0-9", help="seeds: ranges and lists, e.g. 0-49 or 0,3,7")
     camp.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
-    camp.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask distributed scheduler instead")
-    camp.add_argument("--out", required=True, help="output folder (resumed if it holds runs)")
-    camp.add_argument("--model", default=None, help="model file (default models/paper.toml)")
-    camp.add_argument("--horizon", type=float, default=None, help="simulated time in s (default 5)")
+    camp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                      help="a Dask distributed scheduler instead, e.g. tcp://host:8786 (10 s to connect)")
+    camp.add_argument("--out", required=True, help="output folder (resumed if it holds runs; runs of other "
+                      "settings are kept in OUT/superseded/)")
+    _add_run_settings(camp)
     camp.add_argument("--budget", type=int, default=None, help="simulations per baseline run (default 4000)")
-    camp.add_argument("--population", type=int, default=None, help="override the GA population")
-    camp.add_argument("--generations", type=int, default=None, help="override the GA generations")
-    _add_bounds(camp)
+    _add_ga_knobs(camp)
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
-def _bounds(text: str):
-    """``kp,ki,kp1,kd1`` bounds: four finite numbers."""
-    try:
-        vals = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"bounds must be 4 numbers kp,ki,kp1,kd1, got {text!r}") from None
-    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"bounds must be 4 finite numbers kp,ki,kp1,kd1, got {text!r}")
-    return vals
+# ---------------------------------------------------------------------------------------------- commands
 
 
-def _add_bounds(p) -> None:
-    p.add_argument("--lower", type=_bounds, default=None, metavar="KP,KI,KP1,KD1",
-                   help="lower search bounds (default: the model file's [ga] lower)")
-    p.add_argument("--upper", type=_bounds, default=None, metavar="KP,KI,KP1,KD1",
-                   help="upper search bounds (default: the model file's [ga] upper)")
+def _scenario(args, model):
+    """The scenario of the options, with ``r0`` in :data:`R0_RANGE_RAD_S`."""
+    from .scenario import Scenario
+
+    sc = Scenario.from_model(model, variant=args.variant, backlash_model=args.backlash_model,
+                             backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0)
+    _check_r0(sc.r0)
+    return sc
 
 
-def _add_optimiser(p) -> None:
-    p.add_argument("--ga", default=None, help="GA reading: haupt (default) or matlab")
-    p.add_argument("--optimizer", default="ga", help="ga (default), de, nelder-mead, cma, pymoo-ga")
-    p.add_argument("--budget", type=int, default=None, help="simulations for a baseline optimiser (default 4000)")
-    p.add_argument("--population", type=int, default=None, help="override the GA population (Table 2: 40)")
-    p.add_argument("--generations", type=int, default=None, help="override the GA generations (Table 2: 100)")
-    p.add_argument("--mutation-rate", type=float, default=None, help="override the mutation rate (Table 2: 0.2)")
-    _add_bounds(p)
+def _check_r0(r0: float) -> None:
+    lo, hi = R0_RANGE_RAD_S
+    if not lo <= r0 <= hi:
+        raise StudyError(f"r0 = {r0:g} rad/s is outside the accepted range {lo:g} to {hi:g} rad/s; "
+                         "change --r0 (or r0 in the model file)")
+
+
+def _output(path, flag: str):
+    """An output file named by ``flag``, checked to be writable before any work (None if not asked for)."""
+    if path is None:
+        return None
+    if str(path).strip() == "":
+        raise StudyError(f"{flag} is empty; name a file")
+    return check_writable(Path(path))
+
+
+def cmd_simulate(args) -> int:
+    from . import plotting
+    from .model_spec import load_model
+    from .simulation import simulate
+
+    if args.plot is not None and Path(args.plot).suffix.lstrip(".").lower() not in PLOT_FORMATS:
+        raise StudyError(f"--plot {args.plot}: the extension names the format; use .png, .svg or .pdf")
+    csv, plot = _output(args.csv, "--csv"), _output(args.plot, "--plot")
+    model = load_model(args.model)
+    # the metrics alone need memory that does not grow with the horizon; the trajectory only for a file
+    resp = simulate(model, gains=args.gains, scenario=_scenario(args, model), engine=args.engine,
+                    trajectory=bool(csv or plot))
+    d = resp.to_json_dict()
+    if csv:
+        atomic_write(csv, lambda tmp: resp.to_pandas().to_csv(tmp, index=False))
+    if plot:
+        fmt = plot.suffix.lstrip(".").lower()
+        atomic_write(plot, lambda tmp: plotting.plot_response(resp, tmp, fmt=fmt))
+    if args.json:
+        print(json.dumps(d, allow_nan=False))
+    else:
+        _print_summary(d)
+    return 0
+
+
+def _print_summary(d: dict) -> None:
+    g = d["gains"]
+    print(f"{d['variant']} | backlash {d['backlash_model']} {d['backlash_deg']} deg ({d['play']} play) | "
+          f"horizon {d['horizon_s']} s | r0 {d['r0']} rad/s")
+    print(f"gains kp {g['kp']} ki {g['ki']} kp1 {g['kp1']} kd1 {g['kd1']}")
+    if d.get("diverged"):
+        print(f"  diverged at t = {d['t_diverged_s']:.6g} s (|wm| or |wl| beyond the divergence bound): "
+              "no metrics; the gains are not stabilising in this scenario")
+        return
+    for key in ("stable", "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
+                "peak_time_s", "steady_state_error", "settled", "n_switches", "chattering"):
+        v = d.get(key)
+        print(f"  {key:20s} {v:.6g}" if isinstance(v, float) else f"  {key:20s} {v}")
+
+
+def _check_budget(budget, optimizers) -> None:
+    if budget is None:
+        return
+    if budget < 1:
+        raise StudyError(f"--budget must be >= 1, got {budget}")
+    if all(o == "ga" for o in optimizers):
+        raise StudyError("--budget limits the baseline optimisers (de, nelder-mead, cma, pymoo-ga); the GA's "
+                         "cost is set by --population and --generations")
 
 
 def cmd_tune(args) -> int:
@@ -130,16 +259,14 @@ def cmd_tune(args) -> int:
     from .objective import CachedObjective
     from .optimizers import run_optimizer
 
-    model = load_model(args.model)
-    settings = GASettings.from_model(model, reading=args.ga, population=args.population,
-                                     generations=args.generations, mutation_rate=args.mutation_rate,
-                                     lower=args.lower, upper=args.upper)
-    sc = _scenario(args, model)
     if args.seed < 0:
         raise StudyError(f"--seed must be >= 0 (it seeds numpy's SeedSequence), got {args.seed}")
+    _check_budget(args.budget, [args.optimizer])
+    history = _output(args.history, "--history")
+    model = load_model(args.model)
+    settings = GASettings.from_model(model, reading=args.ga, **ga_overrides(args))
+    sc = _scenario(args, model)
     budget = int(model.ga.get("budget", 4000) if args.budget is None else args.budget)
-    if budget < 1:
-        raise StudyError(f"--budget must be >= 1, got {budget}")
     res = run_optimizer(args.optimizer, CachedObjective(model, sc), settings, args.seed, budget)
     d = {
         **sc.as_dict(), "ga": settings.reading,
@@ -147,8 +274,8 @@ def cmd_tune(args) -> int:
         **{k: (None if isinstance(v, float) and v != v else v) for k, v in res.metrics.items()},
         "objective": res.objective, "seed": res.seed, "n_simulations": res.n_simulations, "wall_s": res.wall_s,
     }
-    if args.history:
-        atomic_write(Path(args.history), lambda tmp: res.history.to_csv(tmp, index=False))
+    if history:
+        atomic_write(history, lambda tmp: res.history.to_csv(tmp, index=False))
     if args.json:
         print(json.dumps(d, allow_nan=False))
     else:
@@ -171,92 +298,41 @@ def cmd_campaign(args) -> int:
         degs = [float(x) for x in parse_list(args.backlash_deg, name="backlash-deg")]
     except ValueError:
         raise StudyError(f"--backlash-deg must be numbers, got {args.backlash_deg!r}") from None
+    optimizers = parse_list(args.optimizer, name="optimizer")
+    _check_budget(args.budget, optimizers)
+    _check_r0(model.r0 if args.r0 is None else args.r0)
     df = run_campaign(
         args.out, args.model, variants=parse_list(args.variants, name="variants"),
         backlash_models=parse_list(args.backlash_model, name="backlash-model"), backlash_degs=degs,
-        plays=parse_list(args.play, ("total", "half"), "play"), gas=gas,
-        optimizers=parse_list(args.optimizer, name="optimizer"), seeds=parse_seeds(args.seeds),
-        horizon=args.horizon, budget=args.budget, workers=args.workers, scheduler=args.scheduler,
-        progress=not args.no_progress,
-        ga_overrides={"population": args.population, "generations": args.generations,
-                      "lower": args.lower, "upper": args.upper},
+        plays=parse_list(args.play, ("total", "half"), "play"), gas=gas, optimizers=optimizers,
+        seeds=parse_seeds(args.seeds), horizon=args.horizon, r0=args.r0, budget=args.budget, workers=args.workers,
+        scheduler=args.scheduler, progress=not args.no_progress, ga_overrides=ga_overrides(args),
     )
     summary = summarise(df)
     with __import__("pandas").option_context("display.width", 200, "display.max_columns", 30):
         print(summary.to_string(index=False, float_format=lambda v: f"{v:.5g}"))
-    print(f"{len(df)} runs in {args.out}: results.parquet, results.csv, manifest.json")
-    return 0
-
-
-def _print_summary(d: dict) -> None:
-    g = d["gains"]
-    print(f"{d['variant']} | backlash {d['backlash_model']} {d['backlash_deg']} deg ({d['play']} play) | "
-          f"horizon {d['horizon_s']} s | r0 {d['r0']} rad/s")
-    print(f"gains kp {g['kp']} ki {g['ki']} kp1 {g['kp1']} kd1 {g['kd1']}")
-    if d.get("diverged"):
-        print(f"  diverged at t = {d['t_diverged_s']:.6g} s (|wm| or |wl| beyond the divergence bound): "
-              "no metrics; the gains are not stabilising in this scenario")
-        return
-    for key in ("stable", "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
-                "peak_time_s", "steady_state_error", "settled", "n_switches", "chattering"):
-        v = d.get(key)
-        print(f"  {key:20s} {v:.6g}" if isinstance(v, float) else f"  {key:20s} {v}")
-
-
-def _scenario(args, model):
-    from .scenario import Scenario
-
-    return Scenario.from_model(model, variant=args.variant, backlash_model=args.backlash_model,
-                               backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0)
-
-
-def cmd_simulate(args) -> int:
-    from . import plotting
-    from .model_spec import load_model
-    from .simulation import simulate
-
-    if args.plot and Path(args.plot).suffix.lstrip(".").lower() not in PLOT_FORMATS:
-        raise StudyError(f"--plot {args.plot}: the extension names the format; use .png, .svg or .pdf")
-    model = load_model(args.model)
-    # the metrics alone need memory that does not grow with the horizon; the trajectory only for a file
-    resp = simulate(model, gains=args.gains, scenario=_scenario(args, model), engine=args.engine,
-                    trajectory=bool(args.csv or args.plot))
-    d = resp.to_json_dict()
-    if args.csv:
-        atomic_write(Path(args.csv), lambda tmp: resp.to_pandas().to_csv(tmp, index=False))
-    if args.plot:
-        fmt = Path(args.plot).suffix.lstrip(".").lower()
-        atomic_write(Path(args.plot), lambda tmp: plotting.plot_response(resp, tmp, fmt=fmt))
-    if args.json:
-        print(json.dumps(d, allow_nan=False))
-    else:
-        _print_summary(d)
+    manifest = json.loads((Path(args.out) / "manifest.json").read_text())
+    print(f"{len(df)} runs in {args.out} ({manifest['n_computed_now']} computed now): results.parquet, "
+          "results.csv, manifest.json")
+    if manifest.get("n_set_aside_now"):
+        print(f"{manifest['n_set_aside_now']} finished runs of other settings, model or code kept in "
+              f"{Path(args.out) / 'superseded'}")
     return 0
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    try:
+    """Run the command line; returns the exit status (the module's docstring)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+
+    def run() -> int:
+        parser = build_parser()
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
             return 2
-        if args.command == "simulate":
-            return cmd_simulate(args)
-        if args.command == "tune":
-            return cmd_tune(args)
-        if args.command == "campaign":
-            return cmd_campaign(args)
-        raise StudyError(f"unknown command {args.command!r}")
-    except StudyError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # `... --json | head`: the reader left; say nothing more
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+        return args.func(args)
+
+    return run_guarded(PROG, run, debug="--debug" in argv)
 
 
 if __name__ == "__main__":

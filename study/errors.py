@@ -71,22 +71,22 @@ def run_guarded(prog: str, command, debug: bool = False) -> int:
     try:
         return command()
     except StudyError as exc:
-        status, line = EXIT_BAD_INPUT, f"{prog}: error: {one_line(exc)}"
+        caught, status, line = exc, EXIT_BAD_INPUT, f"{prog}: error: {one_line(exc)}"
     except ToolError as exc:
         hint = "" if debug else f" (for the traceback: {DEBUG_ENV}=1)"
-        status, line = EXIT_TOOL, f"{prog}: failed: {one_line(exc)}{hint}"
+        caught, status, line = exc, EXIT_TOOL, f"{prog}: failed: {one_line(exc)}{hint}"
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # `... --json | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
-    except MemoryError:
-        status, line = EXIT_TOOL, f"{prog}: failed: out of memory; shorten --horizon or the campaign"
+    except MemoryError as exc:
+        caught, status, line = exc, EXIT_TOOL, f"{prog}: failed: out of memory; shorten --horizon or the campaign"
     except Exception as exc:  # a bug: one line and the way to see it, not a raw traceback
         hint = "" if debug else f"; rerun with {DEBUG_ENV}=1 for the traceback and report it"
-        status, line = EXIT_TOOL, f"{prog}: internal error: {type(exc).__name__}: {one_line(exc)}{hint}"
+        caught, status, line = exc, EXIT_TOOL, f"{prog}: internal error: {type(exc).__name__}: {one_line(exc)}{hint}"
     if debug:
-        traceback.print_exc(file=sys.stderr)
+        traceback.print_exception(type(caught), caught, caught.__traceback__, file=sys.stderr)
     print(line, file=sys.stderr)
     return status

@@ -54,12 +54,82 @@ def test_outputs_and_manifest(tmp_path, reference):
     assert json.loads((tmp_path / "manifest.json").read_text())["n_computed_now"] == 0
 
 
-def test_changed_settings_are_not_mixed_with_old_results(tmp_path, reference):
+def _manifest(folder):
+    return json.loads((folder / "manifest.json").read_text())
+
+
+def test_changed_settings_are_not_mixed_with_old_results_and_keep_them(tmp_path, reference):
     run_campaign(tmp_path, workers=1, **GRID)
     other = dict(GRID, ga_overrides={"population": 8, "generations": 2})
     df = run_campaign(tmp_path, workers=1, **other)
-    assert json.loads((tmp_path / "manifest.json").read_text())["n_computed_now"] == 6
+    m = _manifest(tmp_path)
+    assert m["n_computed_now"] == 6 and m["n_set_aside_now"] == 6
     assert (table(df)["n_simulations"] <= reference["n_simulations"]).all()
+    # the finished runs of the first settings were kept, keyed by their hash, with their histories
+    assert len(list((tmp_path / "superseded").glob("*.json"))) == 6
+    assert len(list((tmp_path / "superseded").glob("*.csv"))) == 6
+    # asking for them again computes nothing: they come back, and the second settings' runs are kept in turn
+    df = run_campaign(tmp_path, workers=1, **GRID)
+    m = _manifest(tmp_path)
+    assert m["n_computed_now"] == 0 and m["n_set_aside_now"] == 6
+    pd.testing.assert_frame_equal(table(df), reference)
+    assert len(list((tmp_path / "superseded").glob("*.json"))) == 6
+    assert len(list((tmp_path / "runs").glob("*.json"))) == 6
+
+
+def test_r0_and_the_ga_knobs_reach_the_runs(tmp_path):
+    tiny = dict(seeds=(0,), progress=False)
+    knobs = {"population": 6, "generations": 1, "mutation_rate": 0.3, "selection_rate": 0.5}
+    base = run_campaign(tmp_path / "a", ga_overrides=knobs, **tiny)
+    big = run_campaign(tmp_path / "b", ga_overrides=knobs, r0=2.0, **tiny)
+    m = _manifest(tmp_path / "b")
+    assert m["r0"] == 2.0 and _manifest(tmp_path / "a")["r0"] == 1.0
+    assert m["settings"]["mutation_rate"] == 0.3 and m["settings"]["selection_rate"] == 0.5
+    # the same seed draws the same genomes; the ITAE of a step twice as high is not the same number
+    assert base["kp"].iloc[0] == big["kp"].iloc[0] and base["itae"].iloc[0] != big["itae"].iloc[0]
+
+
+def test_an_unreachable_scheduler_is_one_line_after_the_timeout_and_writes_nothing(tmp_path, cli):
+    from study.campaign import SCHEDULER_TIMEOUT_S
+
+    t0 = time.time()
+    r = cli("campaign", "--seeds", "0", "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "x"))
+    wall = time.time() - t0
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1, r.stderr
+    assert "cannot reach the Dask scheduler tcp://127.0.0.1:1" in lines[0] and "Traceback" not in r.stderr
+    assert SCHEDULER_TIMEOUT_S <= wall < SCHEDULER_TIMEOUT_S + 30
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pgrep -P")
+def test_a_worker_that_dies_ends_the_campaign_with_one_line_and_status_1(tmp_path):
+    cmd = [sys.executable, "-m", "study", "campaign", "--seeds", "0-1", "--workers", "2", "--generations", "300",
+           "--out", str(tmp_path / "c"), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.time() + 60
+    workers = []
+    while time.time() < deadline and len(workers) < 2:
+        time.sleep(0.5)
+        workers = _children(proc.pid)
+    assert len(workers) >= 2, "the campaign did not start its two workers"
+    os.kill(workers[0], signal.SIGKILL)  # as the kernel's OOM killer would
+    try:
+        err = proc.communicate(timeout=60)[1]
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    lines = err.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1, err
+    assert "a campaign worker process died" in lines[0] and "Traceback" not in err
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.2)
+    left = [p for p in workers if _alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"workers {left} outlived the campaign"
 
 
 def test_a_corrupt_run_file_is_recomputed(tmp_path, reference):

@@ -1,16 +1,29 @@
-"""The command line: SPEC JSON, files, and one-line errors with exit status 2."""
+"""The command line: SPEC JSON, files, and one-line errors (exit 2 bad input, 1 a failure of the tool)."""
 
+import errno
 import json
+import os
+import subprocess
+import sys
+import warnings
 
+import numpy as np
 import pandas as pd
 import pytest
 
+import study
+import study.cli
+from study.atomic import atomic_write
 from study.cli import main
+from study.errors import DEBUG_ENV, StudyError, ToolError
+from study.report.__main__ import main as report_main
 
 SPEC_KEYS = {
     "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error",
     "peak_time_s", "stable", "settled", "variant", "backlash_model", "backlash_deg", "horizon_s", "r0", "gains",
 }
+PAPER_TOML = study.load_model().path
+DIVERGING = (1000.0, 2000.0, 1.0, 1.0)  # diverges under the paper's plant (see test_diverged_text_output_says_when)
 
 
 @pytest.mark.parametrize("variant", ["pi", "parallel", "feedback", "series"])
@@ -29,6 +42,17 @@ def test_simulate_json_has_spec_keys(capsys, variant, bm):
         assert d["itae"] > 0 and d["t_diverged_s"] is None
 
 
+def test_t_diverged_is_none_for_one_gain_set_and_nan_in_a_batch_at_the_same_value(model):
+    """SPEC's nulls: None in the metrics dict (null in the JSON), NaN in evaluate's DataFrame; same time."""
+    one = study.simulate(model, gains=DIVERGING, trajectory=False).metrics
+    fine = study.simulate(model, trajectory=False).metrics
+    batch = study.evaluate(model, gains=np.array([DIVERGING, model.published_gains]))
+    assert one["diverged"] and one["t_diverged_s"] > 0 and fine["t_diverged_s"] is None
+    assert batch["t_diverged_s"].dtype == float
+    assert batch["t_diverged_s"].iloc[0] == one["t_diverged_s"] and np.isnan(batch["t_diverged_s"].iloc[1])
+    assert one["itae"] is None and np.isnan(batch["itae"].iloc[0])
+
+
 def test_python_m_study_is_the_same_program(cli):
     out = cli("simulate", "--json", "--horizon", "1", check=True)
     assert json.loads(out.stdout)["horizon_s"] == 1.0
@@ -44,42 +68,241 @@ def test_csv_and_plot(tmp_path, capsys):
     assert [p.name for p in tmp_path.iterdir()] and not list(tmp_path.glob(".*tmp"))
 
 
-@pytest.mark.parametrize(
-    "argv,needle",
-    [
-        (["simulate", "--variant", "cascade"], "unknown variant 'cascade'"),
-        (["simulate", "--gains", "1,2,3"], "--gains needs 4"),
-        (["simulate", "--gains", "1,-2,3,4"], "gains must be >= 0"),
-        (["simulate", "--gains", "1,nan,3,4"], "gains must be finite"),
-        (["simulate", "--backlash-model", "hysteresis"], "unknown backlash model"),
-        (["simulate", "--horizon", "-1"], "horizon must be > 0"),
-        (["simulate", "--backlash-deg", "inf"], "backlash_deg must be finite"),
-        (["simulate", "--model", "/nonexistent.toml"], "cannot read model file"),
-        (["simulate", "--horizon", "abc"], "invalid float value"),
-        (["simulate", "--csv", "/nonexistent/dir/r.csv"], "does not exist"),
-        (["tune", "--population", "1"], "population must be at least 2"),
-        (["tune", "--mutation-rate", "1.5"], "mutation rate must be in [0, 1]"),
-        (["tune", "--optimizer", "simplex"], "unknown optimiser 'simplex'"),
-        (["tune", "--ga", "darwin"], "unknown GA reading 'darwin'"),
-        (["campaign", "--out", "/tmp/x", "--seeds", "5-1"], "reversed"),
-        (["campaign", "--out", "/tmp/x", "--variants", "pid"], "unknown variant"),
-        (["tune", "--upper", "1,2,3"], "bounds must be 4 finite numbers"),
-        (["tune", "--lower", "5,5,5,5", "--upper", "1,1,1,1"], "bounds reversed"),
-        (["simulate", "--gains", "48.1875,,96.7,5.9,0.5"], "empty field"),
-        (["simulate", "--gains", "-1,2,3,4"], "needs '='"),
-        (["simulate", "--plot", "/tmp/p.jpeg"], "use .png, .svg or .pdf"),
-        (["simulate", "--horizon", "1e6"], "above the limit"),
-        (["tune", "--seed=-1"], "--seed must be >= 0"),
-        (["campaign", "--out", "", "--seeds", "0"], "--out is empty"),
-        (["campaign", "--out", "/tmp/x", "--seeds", "0-1000000000"], "more than 100000 runs"),
-        (["campaign", "--out", "/tmp/x", "--horizon", "-5"], "horizon must be > 0"),
-    ],
-)
-def test_bad_input_exits_2_with_one_line(cli, argv, needle):
-    out = cli(*argv)
+# ------------------------------------------------------------------------------------------ bad input
+# Placeholders, filled per test in a fresh folder: {tmp} the folder, {file} a regular file in it ("precious"),
+# {dir} a sub-folder, {neg_jm} / {bad_toml} / {big_r0} broken copies of the paper's model file.
+
+BAD_INPUT = [
+    # simulate
+    (["simulate", "--variant", "cascade"], "unknown variant 'cascade'"),
+    (["simulate", "--gains", "1,2,3"], "--gains needs 4"),
+    (["simulate", "--gains", "1,-2,3,4"], "gains must be >= 0"),
+    (["simulate", "--gains", "1,nan,3,4"], "gains must be finite"),
+    (["simulate", "--gains", "a,b,c,d"], "--gains must be numbers"),
+    (["simulate", "--gains", "1e308,1,1,1"], "gains must be at most 1e+12"),
+    (["simulate", "--variant", "parallel", "--gains", "1,1,1,1e308"], "gains must be at most 1e+12"),
+    (["simulate", "--gains", "48.1875,,96.7,5.9,0.5"], "empty field"),
+    (["simulate", "--gains", "-1,2,3,4"], "needs '='"),
+    (["simulate", "--backlash-model", "hysteresis"], "unknown backlash model"),
+    (["simulate", "--backlash-deg", "inf"], "backlash_deg must be finite"),
+    (["simulate", "--backlash-deg", "-1"], "backlash_deg must be >= 0"),
+    (["simulate", "--play", "quarter"], "invalid choice: 'quarter'"),
+    (["simulate", "--horizon", "-1"], "horizon must be > 0"),
+    (["simulate", "--horizon", "abc"], "invalid float value"),
+    (["simulate", "--horizon", "1e6"], "above the limit"),
+    (["simulate", "--r0", "1e300"], "outside the accepted range 1e-06 to 1e+06 rad/s"),
+    (["simulate", "--r0", "1e-9"], "outside the accepted range"),
+    (["simulate", "--r0", "0"], "r0 must be > 0"),
+    (["simulate", "--engine", "rk4"], "invalid choice: 'rk4'"),
+    (["simulate", "--frobnicate"], "unrecognized arguments"),
+    (["simulate", "--model", "/nonexistent.toml"], "cannot read model file"),
+    (["simulate", "--model", "{neg_jm}"], "must be > 0"),
+    (["simulate", "--model", "{bad_toml}"], "is not valid TOML"),
+    (["simulate", "--model", "{big_r0}"], "r0 = 1e+300 rad/s is outside the accepted range"),
+    (["simulate", "--csv", "/nonexistent/dir/r.csv"], "does not exist"),
+    (["simulate", "--csv", "{file}/r.csv"], "precious.txt is a file, not a folder"),
+    (["simulate", "--csv", "{dir}"], "it is a folder"),
+    (["simulate", "--csv", ""], "--csv is empty"),
+    (["simulate", "--plot", "{tmp}/p.jpeg"], "use .png, .svg or .pdf"),
+    (["simulate", "--plot", "{file}/p.png"], "precious.txt is a file, not a folder"),
+    # tune
+    (["tune", "--population", "1"], "population must be at least 2"),
+    (["tune", "--generations", "-1"], "generations must be >= 0"),
+    (["tune", "--mutation-rate", "1.5"], "mutation rate must be in [0, 1]"),
+    (["tune", "--selection-rate", "1.5"], "selection rate must be in (0, 1)"),
+    (["tune", "--optimizer", "simplex"], "unknown optimiser 'simplex'"),
+    (["tune", "--ga", "darwin"], "unknown GA reading 'darwin'"),
+    (["tune", "--upper", "1,2,3"], "bounds must be 4 finite numbers"),
+    (["tune", "--upper", "1,1,1,1e13"], "bounds must be at most 1e+12"),
+    (["tune", "--lower", "5,5,5,5", "--upper", "1,1,1,1"], "bounds reversed"),
+    (["tune", "--seed=-1"], "--seed must be >= 0"),
+    (["tune", "--seed", "1.5"], "invalid int value"),
+    (["tune", "--budget", "50"], "--budget limits the baseline optimisers"),
+    (["tune", "--optimizer", "de", "--budget", "0"], "--budget must be >= 1"),
+    (["tune", "--r0", "1e300"], "outside the accepted range"),
+    (["tune", "--history", "{file}/h.csv"], "precious.txt is a file, not a folder"),
+    # campaign
+    (["campaign", "--seeds", "0"], "the following arguments are required: --out"),
+    (["campaign", "--out", "{tmp}/c", "--seeds", "5-1"], "reversed"),
+    (["campaign", "--out", "{tmp}/c", "--seeds", "x"], "--seeds must be integers"),
+    (["campaign", "--out", "{tmp}/c", "--seeds=-1"], "--seeds must be integers"),
+    (["campaign", "--out", "{tmp}/c", "--seeds", "0-1000000000"], "more than 100000 runs"),
+    (["campaign", "--out", "{tmp}/c", "--variants", "pid"], "unknown variant"),
+    (["campaign", "--out", "{tmp}/c", "--play", "quarter"], "unknown play"),
+    (["campaign", "--out", "{tmp}/c", "--backlash-deg", "one"], "--backlash-deg must be numbers"),
+    (["campaign", "--out", "{tmp}/c", "--horizon", "-5"], "horizon must be > 0"),
+    (["campaign", "--out", "{tmp}/c", "--r0", "1e9"], "outside the accepted range"),
+    (["campaign", "--out", "{tmp}/c", "--workers", "0"], "--workers must be >= 1"),
+    (["campaign", "--out", "{tmp}/c", "--budget", "5"], "--budget limits the baseline optimisers"),
+    (["campaign", "--out", "{tmp}/c", "--mutation-rate", "2"], "mutation rate must be in [0, 1]"),
+    (["campaign", "--out", "{tmp}/c", "--selection-rate", "0"], "selection rate must be in (0, 1)"),
+    (["campaign", "--out", "{tmp}/c", "--scheduler", "foo://bar"], "is not a Dask address"),
+    (["campaign", "--out", "", "--seeds", "0"], "--out is empty"),
+    (["campaign", "--out", "{file}", "--seeds", "0"], "is a file, not a folder"),
+    (["campaign", "--out", "{file}/c", "--seeds", "0"], "precious.txt is a file, not a folder"),
+    # python -m study.report
+    (["report"], "the following arguments are required: stage"),
+    (["report", "bogus"], "invalid choice: 'bogus'"),
+    (["report", "tables", "--out", "{tmp}/t"], "the following arguments are required: --results"),
+    (["report", "tables", "--results", "{tmp}/none", "--out", "{tmp}/t"], "missing input"),
+    (["report", "figures", "--results", "{tmp}/none", "--tables", "{tmp}/none", "--out", "{file}/f"],
+     "precious.txt is a file, not a folder"),
+    (["report", "paper-gains", "--model", "/nonexistent.toml", "--out", "{tmp}/o"], "cannot read model file"),
+    (["report", "document", "--results", "x", "--tables", "x", "--figures", "x", "--out", ""], "--out is empty"),
+]
+
+
+@pytest.fixture
+def places(tmp_path):
+    """The placeholders of :data:`BAD_INPUT`, made in a fresh folder."""
+    (tmp_path / "precious.txt").write_text("precious")
+    (tmp_path / "folder").mkdir()
+    paper = open(PAPER_TOML).read()
+    broken = {"neg_jm": paper.replace("Jm = { value = 0.4,", "Jm = { value = -0.4,"),
+              "bad_toml": paper.replace("[plant]", "[plant", 1),
+              "big_r0": paper.replace("r0 = { value = 1.0,", "r0 = { value = 1e300,")}
+    out = {"tmp": str(tmp_path), "file": str(tmp_path / "precious.txt"), "dir": str(tmp_path / "folder")}
+    for name, text in broken.items():
+        assert text != paper, f"the {name} edit did not apply"
+        (tmp_path / f"{name}.toml").write_text(text)
+        out[name] = str(tmp_path / f"{name}.toml")
+    return out
+
+
+def _listing(folder):
+    return sorted((str(p.relative_to(folder)), p.stat().st_size) for p in folder.rglob("*"))
+
+
+def _shown_warnings(record):
+    """The warnings a user would see (Python hides deprecation warnings outside __main__)."""
+    return [w for w in record if not issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning))]
+
+
+@pytest.mark.parametrize("argv,needle", BAD_INPUT, ids=[" ".join(a)[:60] for a, _ in BAD_INPUT])
+def test_bad_input_exits_2_with_one_line(argv, needle, places, tmp_path, capfd):
+    argv = [a.format(**places) for a in argv]
+    before = _listing(tmp_path)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        rc = report_main(argv[1:]) if argv[0] == "report" else main(argv)
+    out = capfd.readouterr()  # file descriptors 1 and 2: also what C code would print
+    lines = out.err.strip().splitlines()
+    assert rc == 2, out.err
+    assert len(lines) == 1 and needle in lines[0], out.err
+    assert "Traceback" not in out.err and not _shown_warnings(record)
+    assert _listing(tmp_path) == before  # nothing partial left on disk
+    assert (tmp_path / "precious.txt").read_text() == "precious"
+
+
+def _case(command, needle):
+    return next(c for c in BAD_INPUT if c[0][0] == command and needle in c[1])
+
+
+# a sample of the table, one per command, as separate processes (imports, warnings and all)
+REAL_PROCESS = [_case("simulate", "at most 1e+12"), _case("simulate", "outside the accepted range 1e-06"),
+                _case("tune", "--budget limits"), _case("campaign", "precious.txt"), _case("report", "missing input")]
+
+
+@pytest.mark.parametrize("argv,needle", REAL_PROCESS, ids=[" ".join(a)[:60] for a, _ in REAL_PROCESS])
+def test_bad_input_in_a_real_process(argv, needle, places, cli):
+    argv = [a.format(**places) for a in argv]
+    out = (subprocess.run([sys.executable, "-m", "study.report", *argv[1:]], capture_output=True, text=True)
+           if argv[0] == "report" else cli(*argv))
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr, out.stderr
+
+
+def test_the_table_covers_every_command():
+    commands = [a[0] for a, _ in BAD_INPUT]
+    assert len(BAD_INPUT) >= 40 and {"simulate", "tune", "campaign", "report"} <= set(commands)
+
+
+# ------------------------------------------------------------------------------------------ tool failures
+
+
+@pytest.mark.parametrize("exc,needle", [
+    (ToolError("the integrator failed at t = 1.2 s"), "failed: the integrator failed at t = 1.2 s"),
+    (ZeroDivisionError("float division by zero"), "internal error: ZeroDivisionError: float division by zero"),
+    (RuntimeError("two\nlines"), "internal error: RuntimeError: two; lines"),
+    (MemoryError(), "out of memory"),
+])
+def test_a_failure_of_the_tool_exits_1_with_one_line_and_a_hint(exc, needle, monkeypatch, capfd):
+    def broken(args):
+        raise exc
+
+    monkeypatch.delenv(DEBUG_ENV, raising=False)
+    monkeypatch.setattr(study.cli, "cmd_simulate", broken)
+    assert main(["simulate"]) == 1
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in lines[0]
+    if not isinstance(exc, MemoryError):
+        assert f"{DEBUG_ENV}=1" in lines[0]
+
+
+@pytest.mark.parametrize("how", ["env", "flag"])
+def test_debug_shows_the_traceback_then_the_line(how, monkeypatch, capfd):
+    def broken(args):
+        raise ToolError("a worker died")
+
+    monkeypatch.setattr(study.cli, "cmd_simulate", broken)
+    if how == "env":
+        monkeypatch.setenv(DEBUG_ENV, "1")
+    else:
+        monkeypatch.delenv(DEBUG_ENV, raising=False)
+    assert main(["simulate", "--debug"] if how == "flag" else ["simulate"]) == 1
+    err = capfd.readouterr().err
+    assert err.startswith("Traceback") and "in broken" in err
+    assert err.strip().splitlines()[-1] == "backlash-study: failed: a worker died"
+
+
+def test_a_full_disk_is_a_tool_failure_and_keeps_the_old_file(tmp_path):
+    target = tmp_path / "r.csv"
+    target.write_text("old")
+
+    def write(tmp):
+        open(tmp, "w").write("half")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with pytest.raises(ToolError, match="cannot write .*r.csv: No space left on device"):
+        atomic_write(target, write)
+    assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["r.csv"]
+
+
+@pytest.fixture
+def unwritable(tmp_path):
+    """A folder nothing can be written into (immutable for root, read-only otherwise), holding a precious file."""
+    d = tmp_path / "locked"
+    d.mkdir()
+    (d / "r.csv").write_text("precious")
+    if os.geteuid() == 0:
+        if subprocess.run(["chattr", "+i", str(d)], capture_output=True).returncode != 0:
+            pytest.skip("root, and chattr +i is not available here")
+        undo = ["chattr", "-i", str(d)]
+    else:
+        d.chmod(0o555)
+        undo = ["chmod", "755", str(d)]
+    yield d
+    subprocess.run(undo, check=True)
+
+
+@pytest.mark.parametrize("argv", [
+    ["simulate", "--csv", "{d}/r.csv"],
+    ["simulate", "--plot", "{d}/r.png"],
+    ["tune", "--history", "{d}/r.csv"],
+    ["campaign", "--seeds", "0", "--out", "{d}"],
+    ["campaign", "--seeds", "0", "--out", "{d}/c"],
+])
+def test_an_unwritable_folder_is_named_and_nothing_is_damaged(argv, unwritable, capfd):
+    argv = [a.format(d=unwritable) for a in argv]
+    assert main(argv) == 2
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and str(unwritable) in lines[0] and "not writable" in lines[0]
+    assert sorted(p.name for p in unwritable.iterdir()) == ["r.csv"]
+    assert (unwritable / "r.csv").read_text() == "precious"
+
+
+# ------------------------------------------------------------------------------------------ other outputs
 
 
 def test_plot_format_follows_the_extension(tmp_path):
@@ -97,5 +320,31 @@ def test_out_that_is_a_file_is_refused_and_kept(tmp_path, cli):
 
 
 def test_diverged_text_output_says_when(capsys):
-    assert main(["simulate", "--gains", "1000,2000,1,1"]) == 0
+    assert main(["simulate", "--gains", ",".join(map(str, DIVERGING))]) == 0
     assert "diverged at t = " in capsys.readouterr().out
+
+
+def test_casadi_engine_says_nothing_on_stderr(capfd):
+    for horizon in ("0.2", "0.3"):  # two integrators built: CasADi's event notice came once per integrator
+        assert main(["simulate", "--engine", "casadi", "--horizon", horizon, "--json"]) == 0
+    out = capfd.readouterr()
+    assert out.err == "" and len(out.out.splitlines()) == 2
+
+
+def test_the_r0_range_is_accepted_at_both_ends(capsys):
+    lo, hi = study.cli.R0_RANGE_RAD_S
+    for r0 in (lo, hi):
+        assert main(["simulate", "--r0", repr(r0), "--horizon", "1", "--json"]) == 0
+        d = json.loads(capsys.readouterr().out)
+        assert d["r0"] == r0 and d["itae"] > 0
+
+
+def test_ga_knobs_reach_the_settings():
+    args = study.cli.build_parser().parse_args(
+        ["campaign", "--out", "x", "--r0", "2", "--mutation-rate", "0.3", "--selection-rate", "0.4"])
+    assert args.r0 == 2.0 and study.cli.ga_overrides(args)["mutation_rate"] == 0.3
+    assert study.cli.ga_overrides(args)["selection_rate"] == 0.4
+
+
+def test_study_error_is_bad_input_and_tool_error_is_not():
+    assert issubclass(StudyError, ValueError) and not issubclass(ToolError, StudyError)

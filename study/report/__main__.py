@@ -5,9 +5,12 @@
     figures     --model M --results results/report --tables report/tables --out report/figures
     document    --model M --results results/report --tables report/tables --figures report/figures --out report
 
-Errors (a missing campaign, a bad model file) end with one line on standard
-error and status 2; files already written stay as they were (every file is
-replaced atomically).
+Errors end with one line on standard error, as in ``backlash-study``
+(:mod:`study.errors`): status 2 for bad input (a bad option, a missing
+campaign or table, a bad model file, an output folder that cannot be
+written), 1 for a failure of the tool; ``BACKLASH_STUDY_DEBUG=1`` prints the
+traceback. Files already written stay as they were (every file is replaced
+atomically).
 """
 
 from __future__ import annotations
@@ -16,13 +19,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..errors import StudyError
+from ..atomic import check_folder
+from ..cli import OneLineParser
+from ..errors import StudyError, run_guarded
 from ..model_spec import load_model
+
+PROG = "python -m study.report"
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m study.report", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="stage", required=True)
+    p = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="stage", required=True, parser_class=OneLineParser)
     s = sub.add_parser("paper-gains", help="Table 3's gains under every reading; the consistency table")
     s.add_argument("--model", default=None)
     s.add_argument("--out", required=True)
@@ -41,39 +48,49 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        model = load_model(args.model)
-        if args.stage == "paper-gains":
-            from ..atomic import atomic_write
-            from .paper_gains import consistency_table, engine_check_table, paper_gains_table
+def _run(args) -> int:
+    if args.out.strip() == "":
+        raise StudyError("--out is empty; name the output folder")
+    out = check_folder(args.out)  # before any work; the stage creates it when it writes
+    model = load_model(args.model)
+    if args.stage == "paper-gains":
+        from ..atomic import atomic_write
+        from .paper_gains import consistency_table, engine_check_table, paper_gains_table
 
-            out = Path(args.out)
-            out.mkdir(parents=True, exist_ok=True)
-            for name, df in (("paper_gains", paper_gains_table(model)), ("consistency", consistency_table(model)),
-                             ("engine_check", engine_check_table(model))):
-                atomic_write(out / f"{name}.csv", lambda tmp, df=df: df.to_csv(tmp, index=False))
-        elif args.stage == "tables":
-            from .tables import build_tables
+        tables = [(name, table(model)) for name, table in (("paper_gains", paper_gains_table),
+                  ("consistency", consistency_table), ("engine_check", engine_check_table))]
+        for name, df in tables:
+            atomic_write(out / f"{name}.csv", lambda tmp, df=df: df.to_csv(tmp, index=False), make_dirs=True)
+    elif args.stage == "tables":
+        from .tables import build_tables
 
-            build_tables(model, Path(args.results), Path(args.out))
-        elif args.stage == "figures":
-            from .figures import build_figures
+        build_tables(model, Path(args.results), out)
+    elif args.stage == "figures":
+        from .figures import build_figures
 
-            build_figures(model, Path(args.results), Path(args.tables), Path(args.out))
-        elif args.stage == "document":
-            from .document import build_document
+        build_figures(model, Path(args.results), Path(args.tables), out)
+    elif args.stage == "document":
+        from .document import build_document
 
-            build_document(model, Path(args.results), Path(args.tables), Path(args.figures), Path(args.out))
-    except StudyError as exc:
-        print(f"study.report {args.stage}: error: {exc}", file=sys.stderr)
-        return 2
-    except FileNotFoundError as exc:
-        print(f"study.report {args.stage}: error: missing input {exc.filename}; run `make report` "
-              "(it builds the stages in order)", file=sys.stderr)
-        return 2
+        build_document(model, Path(args.results), Path(args.tables), Path(args.figures), out)
     return 0
+
+
+def main(argv=None) -> int:
+    """Run one stage; returns the exit status (0, 2 bad input, 1 a failure of the tool)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+
+    def run() -> int:
+        args = _parser().parse_args(argv)
+        try:
+            return _run(args)
+        except FileNotFoundError as exc:
+            raise StudyError(f"{args.stage}: missing input {exc.filename}; run `make report` "
+                             "(it builds the stages in order)") from None
+        except StudyError as exc:
+            raise StudyError(f"{args.stage}: {exc}") from None
+
+    return run_guarded(PROG, run, debug="--debug" in argv)
 
 
 if __name__ == "__main__":
