@@ -17,12 +17,13 @@ from .figures import STYLE
 
 AXIS_LABELS = {"overshoot_pct": "overshoot of the load speed (%)", "delay_margin_s": "delay margin of the contact loop (ms)"}
 AXIS_SCALE = {"overshoot_pct": 1.0, "delay_margin_s": 1e3}  # to the plotted unit: %, ms
+AXIS_XSCALE = {"overshoot_pct": "linear", "delay_margin_s": "log"}  # delay margins span decades (0.1 ms to seconds)
 MARKERS = ("s", "D", "^", "v", "P", "X", "*", "h")
 
 
 def fig_pareto(front: pd.DataFrame, placed: pd.DataFrame | None = None, against: str = "overshoot",
                overshoot_limit_pct: float | None = None, title: str | None = None):
-    """ITAE (log scale) against the second objective: the front as a staircase, the named points marked.
+    """ITAE (log) against the second objective (delay margin: log): the front as a staircase, the named points marked.
 
     Parameters
     ----------
@@ -60,6 +61,7 @@ def fig_pareto(front: pd.DataFrame, placed: pd.DataFrame | None = None, against:
             ax.scatter([px], [py], s=46, marker=MARKERS[i % len(MARKERS)], color="#d62728", edgecolor="k", lw=0.5,
                        zorder=3, label=f"{p['name']} ({verdict})")
         ax.set_yscale("log")
+        ax.set_xscale(AXIS_XSCALE[col])
         ax.set_xlabel(AXIS_LABELS[col])
         ax.set_ylabel("ITAE (rad s)")
         if title:
