@@ -204,7 +204,6 @@ def _output(path, flag: str):
 
 
 def cmd_simulate(args) -> int:
-    from . import plotting
     from .model_spec import load_model
     from .simulation import simulate
 
@@ -219,6 +218,8 @@ def cmd_simulate(args) -> int:
     if csv:
         atomic_write(csv, lambda tmp: resp.to_pandas().to_csv(tmp, index=False))
     if plot:
+        from . import plotting  # matplotlib: only for a plot
+
         fmt = plot.suffix.lstrip(".").lower()
         atomic_write(plot, lambda tmp: plotting.plot_response(resp, tmp, fmt=fmt))
     if args.json:
