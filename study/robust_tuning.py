@@ -29,8 +29,9 @@ use three things of their objective ``f``, the :class:`TuningObjective` protocol
 
 The margins are those of :func:`study.linear.margins` (transport delay by a
 Pade approximant) plus the sensitivity peak ``Ms = 1 / min|1 + L(jw)|`` of the
-same loop. Every function takes the margins function as an argument, so an
-exact-delay version can take its place.
+same loop. Every function takes the margins function as an argument
+(``margins_of``), so :func:`study.frequency.margins` (the delay exact, about
+ten times slower) can take its place.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ from .errors import StudyError
 from .ga import GASettings, run_ga
 from .model_spec import Model
 from .objective import GENES, CachedObjective, Objective
-from .robustness import sample_plants
+from .robustness import DEFAULT_SPREAD, sample_plants
 from .scenario import Scenario, check_choice, check_number
 from .simulation import check_gains, evaluate
 
@@ -123,7 +124,7 @@ class RobustObjective:
         self.per_plant = tuple(self.per_plant)
 
     @classmethod
-    def for_sample(cls, model: Model, n: int, spread: float = 0.2, seed: int = 0, statistic: str = "mean",
+    def for_sample(cls, model: Model, n: int, spread: float = DEFAULT_SPREAD, seed: int = 0, statistic: str = "mean",
                    engine="exact", **scenario) -> RobustObjective:
         """The robust objective on ``n`` plants of :func:`~study.robustness.sample_plants` (``spread``, ``seed``).
 
@@ -261,9 +262,15 @@ class MarginObjective:
     margin_cache: dict = field(default_factory=dict)
 
     @classmethod
-    def for_model(cls, model: Model, limits: MarginLimits, engine="exact", **scenario) -> MarginObjective:
+    def for_model(cls, model: Model, limits: MarginLimits, engine="exact", margins_of: Callable = loop_margins,
+                  **scenario) -> MarginObjective:
+        """The margin objective of ``model`` in the scenario of its defaults and the given overrides.
+
+        ``margins_of(plant, variant, gains) -> dict`` gives the margins: :func:`loop_margins` (Pade
+        delay, default) or e.g. :func:`study.frequency.margins` (exact delay, about ten times slower).
+        """
         sc = Scenario.from_model(model, **scenario)
-        return cls(CachedObjective(model, sc, engine=engine), limits)
+        return cls(CachedObjective(model, sc, engine=engine), limits, margins_of)
 
     @property
     def objective(self) -> Objective:
@@ -303,7 +310,7 @@ class MarginObjective:
 # --------------------------------------------------------------------------- hold-out comparison
 
 
-def holdout_samples(model: Model, variant: str, gains_by_name: dict, n: int, spread: float = 0.2, seed: int = 1,
+def holdout_samples(model: Model, variant: str, gains_by_name: dict, n: int, spread: float = DEFAULT_SPREAD, seed: int = 1,
                     tuning_seed: int | None = None, engine="exact", **scenario) -> pd.DataFrame:
     """Every named gain set on each of ``n`` held-out plants: one row per (name, sample).
 
@@ -362,7 +369,7 @@ def summarise_holdout(samples: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(HOLDOUT_COLUMNS))
 
 
-def compare_on_holdout(model: Model, variant: str, gains_by_name: dict, n: int = 200, spread: float = 0.2,
+def compare_on_holdout(model: Model, variant: str, gains_by_name: dict, n: int = 200, spread: float = DEFAULT_SPREAD,
                        seed: int = 1, tuning_seed: int | None = None, engine="exact", **scenario) -> pd.DataFrame:
     """ITAE, overshoot and feasibility statistics of named gain sets on a held-out sample of plants.
 
@@ -377,7 +384,7 @@ def compare_on_holdout(model: Model, variant: str, gains_by_name: dict, n: int =
 
 
 def robust_vs_nominal(model: Model, variant: str, settings: GASettings, seed: int = 0, n_tune: int = 8,
-                      tuning_seed: int = 0, n_holdout: int = 200, holdout_seed: int = 1, spread: float = 0.2,
+                      tuning_seed: int = 0, n_holdout: int = 200, holdout_seed: int = 1, spread: float = DEFAULT_SPREAD,
                       others: dict | None = None, engine="exact", **scenario) -> pd.DataFrame:
     """Tune on the nominal plant and on a sample of plants (mean and worst ITAE); compare on a hold-out sample.
 
@@ -416,7 +423,7 @@ def robust_vs_nominal(model: Model, variant: str, settings: GASettings, seed: in
 
 
 def margin_cost(model: Model, variant: str, limits: dict, settings: GASettings, seed: int = 0,
-                engine="exact", **scenario) -> pd.DataFrame:
+                engine="exact", margins_of: Callable = loop_margins, **scenario) -> pd.DataFrame:
     """The ITAE optimum under each set of margin limits, with its margins: what a constraint costs.
 
     Parameters
@@ -425,6 +432,8 @@ def margin_cost(model: Model, variant: str, limits: dict, settings: GASettings, 
         ``name -> MarginLimits``; include ``MarginLimits()`` for the unconstrained optimum.
     settings : GASettings
         The GA's budget (population, generations) and bounds; the same seed for every constraint.
+    margins_of : callable
+        See :meth:`MarginObjective.for_model`.
 
     Returns
     -------
@@ -435,7 +444,7 @@ def margin_cost(model: Model, variant: str, limits: dict, settings: GASettings, 
     """
     rows = []
     for name, lim in limits.items():
-        f = MarginObjective.for_model(model, lim, engine=engine, variant=variant, **scenario)
+        f = MarginObjective.for_model(model, lim, engine=engine, margins_of=margins_of, variant=variant, **scenario)
         res = run_ga(f, settings, seed)
         m = f.metrics(res.gains)
         rows.append({"name": name, "constraint": lim.label(), **dict(zip(GENES, map(float, res.gains))),

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 import study
-from study import linear
+from study import frequency, linear
 from study.errors import StudyError
 from study.ga import GASettings, run_ga
 from study.objective import CachedObjective, Objective
@@ -112,6 +112,16 @@ def test_margin_satisfied_is_not_penalised(model):
         f = MarginObjective.for_model(model, lim, variant="pi")
         assert f(g[None, :])[0] == base, lim.label()
         assert f.metrics(g)["phase_margin_deg"] >= 30.0
+
+
+def test_exact_delay_margins_give_the_same_verdicts(model):
+    """With study.frequency.margins (delay exact) in place of the Pade margins: the same J for both gain sets."""
+    G = np.array([model.published_gains, PM30_PI])
+    lim = MarginLimits(phase_margin_deg=30.0, sensitivity_peak=2.5)
+    pade = MarginObjective.for_model(model, lim, variant="pi")(G)
+    exact = MarginObjective.for_model(model, lim, margins_of=frequency.margins, variant="pi")(G)
+    np.testing.assert_allclose(exact, pade, rtol=1e-6)
+    assert not Objective.from_model(model).feasible(exact[0]) and Objective.from_model(model).feasible(exact[1])
 
 
 @pytest.mark.parametrize("limits", [MarginLimits(gain_margin_db=6.0), MarginLimits(sensitivity_peak=2.0)])
