@@ -16,8 +16,17 @@ The pipeline, one module per stage::
 """
 
 import importlib
+import os
 
 from .errors import StudyError
+
+# Every matrix of the study is at most 19 x 19: BLAS threads only add their wake-ups. Measured on this project's
+# 2-core machine under load: scipy.linalg.expm of a 19 x 19 map took 4.4 ms with OpenBLAS's threads and 0.041 ms
+# with one, and a new plant (maps, poles, one simulation) 43 ms against 9 ms. Set before numpy is first imported;
+# a value the user has set wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+del _var
 
 __version__ = "0.1.0"
 
