@@ -9,12 +9,16 @@ The gear-play position ``theta_b`` is constant in contact and is left out.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
-import control as ct
 import numpy as np
 
 from .plant import controller_rows, mode_matrices, param_vector
+
+if TYPE_CHECKING:  # python-control takes 1.5 s to import: only the functions that build its systems load it
+    import control as ct
 
 PADE_ORDER = 5
 _KEEP = [0, 1, 2, 4, 5]  # wm, wl, theta_d, xi, q (theta_b is constant in contact)
@@ -30,13 +34,42 @@ def _contact(plant, variant, gains):
     return A, B, e, Ca[0][_KEEP], Da[0], Cb[0][_KEEP], Db[0], mm
 
 
+def pade_coefficients(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator of the (order, order) Pade approximant of ``exp(-s)``, highest power first.
+
+    The closed form ``den_k = (2n - k)! n! / ((2n)! k! (n - k)!)`` for the
+    coefficient of ``s^k``, and ``num_k = (-1)^k den_k`` (what
+    ``control.pade(1, n)`` returns, normalised to a monic denominator; a test
+    checks it). Written out so that the stability test, which every
+    simulation runs, does not import python-control.
+    """
+    n = int(order)
+    den = np.array([math.factorial(2 * n - k) * math.factorial(n)
+                    / (math.factorial(2 * n) * math.factorial(k) * math.factorial(n - k)) for k in range(n + 1)])
+    num = den * (-1.0) ** np.arange(n + 1)
+    return num[::-1] / den[-1], den[::-1] / den[-1]
+
+
 @lru_cache(maxsize=16)
+def _pade_unit(order: int):
+    """Controllable canonical realisation of the unit delay's approximant."""
+    num, den = pade_coefficients(order)
+    n = order
+    A = np.zeros((n, n))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    D = np.array([[num[0]]])
+    C = (num[1:] - num[0] * den[1:])[None, :]
+    return A, B, C, D
+
+
 def _pade_ss(Td: float, order: int):
     # realise the approximant of a unit delay, then scale time: the coefficients of
     # exp(-Td s) itself span many decades and their realisation is ill-conditioned
-    num, den = ct.pade(1.0, order)
-    sys = ct.tf2ss(ct.tf(num, den))
-    return sys.A / Td, sys.B / Td, sys.C, sys.D
+    A, B, C, D = _pade_unit(order)
+    return A / Td, B / Td, C, D
 
 
 def loop_statespace(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> ct.StateSpace:
@@ -47,6 +80,8 @@ def loop_statespace(plant, variant: str, gains, pade_order: int = PADE_ORDER) ->
     control.StateSpace
         Inputs ``r``; outputs ``wl``, ``wm``, ``Tm``; states named.
     """
+    import control as ct
+
     A, B, e, Ca, Da, Cb, Db, _ = _contact(plant, variant, gains)
     n = A.shape[0]
     names = ["wm", "wl", "theta_d", "xi", "q"]
@@ -115,6 +150,8 @@ def open_loop(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> ct.St
     output: the motor speed ``wm``. The loop gain is ``L = -wm/wm_meas``, so
     that the closed loop is ``feedback(L)`` with negative feedback.
     """
+    import control as ct
+
     A, B, e, Ca, Da, Cb, Db, _ = _contact(plant, variant, gains)
     # the controller sees e = r - wm_meas: move the wm column of (Ca, Cb) onto an input
     ca_m, cb_m = Ca[0], Cb[0]
@@ -136,6 +173,8 @@ def open_loop(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> ct.St
 
 def margins(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> dict:
     """Gain margin (dB), phase margin (deg), crossover frequencies and delay margin (s)."""
+    import control as ct
+
     L = open_loop(plant, variant, gains, pade_order)
     gm, pm, _sm, wpc, wgc, _wms = ct.stability_margins(L)
     gm_db = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")

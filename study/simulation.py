@@ -19,9 +19,9 @@ metrics and the response's parameters are assembled.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from .accumulator import CHATTER, DIVERGED, I_TDIV
 from .engine import get_engine
@@ -31,6 +31,9 @@ from .metrics import from_accumulator, load_metrics
 from .model_spec import Model, load_model
 from .plant import GAIN_NAMES, STATE_NAMES
 from .scenario import Scenario
+
+if TYPE_CHECKING:  # pandas takes 0.4 s to import: simulate --json does without it
+    import pandas as pd
 
 DIAGNOSTIC_KEYS = ("n_switches", "diverged", "t_diverged_s", "chattering")
 # largest gain accepted: ten decades above any drive's (Table 3's are below 100); near 1e300 the loop
@@ -146,6 +149,8 @@ class Response:
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per output time: ``t, wm, wl, Ts, Tm, u, mode`` (+ the other states)."""
+        import pandas as pd
+
         return pd.DataFrame({
             "t": self.t, "wm": self.wm, "wl": self.wl, "Ts": self.Ts, "Tm": self.Tm, "u": self.u,
             "mode": self.mode, "theta_d": self.theta_d, "theta_b": self.theta_b, "xi": self.xi, "q": self.q,
@@ -155,6 +160,7 @@ class Response:
         """The SPEC section 8 JSON object."""
         P = self.params
         d = {k: P[k] for k in ("variant", "backlash_model", "backlash_deg", "play", "alpha_rad", "horizon_s", "r0")}
+        d.update({k: P[k] for k in ("load_step_nm", "load_step_time_s") if k in P})
         d.update({"gains": dict(P["gains"]), "model": P["model"], "engine": P["engine"]})
         d.update(self.metrics)
         return d
@@ -251,4 +257,6 @@ def evaluate(model: Model | str | None = None, variant: str | None = None, gains
         vals = [r[k] for r in rows]
         numeric = k not in ("stable", "settled", "diverged", "chattering", "n_switches")
         cols[k] = np.array([np.nan if v is None else v for v in vals], dtype=float) if numeric else vals
+    import pandas as pd
+
     return pd.DataFrame(cols)

@@ -77,3 +77,12 @@ def test_batched_pole_check_matches_single(model):
         batched = linear.max_real_poles(model.plant, variant, G)
         single = [linear.poles(model.plant, variant, g).real.max() for g in G]
         assert np.allclose(batched, single, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("order", [1, 3, 5, 7])
+def test_pade_closed_form_is_python_controls(order):
+    """The stability test's own Pade coefficients equal python-control's (realisation: the poles test above)."""
+    num, den = ct.pade(1.0, order)
+    a, b = linear.pade_coefficients(order)
+    np.testing.assert_allclose(a, np.asarray(num) / den[0], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(b, np.asarray(den) / den[0], rtol=1e-14, atol=0)
