@@ -30,6 +30,7 @@ PLOT_FORMATS = ("png", "svg", "pdf")
 # near 1e154 and the mode maps' series near 1e300, so the range is a property of the tool, not of drives
 R0_RANGE_RAD_S = (1e-6, 1e6)
 GAIN_FLAGS = ("--gains", "--lower", "--upper")
+GAINS_HELP = "kp,ki,kp1,kd1 (default: the paper's Table 3, 48.1875,96.7149,5.9591,0.5060)"
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -100,6 +101,15 @@ def _add_scenario(p: argparse.ArgumentParser) -> None:
     _add_run_settings(p)
 
 
+def _add_load_step(p: argparse.ArgumentParser) -> None:
+    from .scenario import LOAD_STEP_TIME_S
+
+    p.add_argument("--load-step", type=_float, default=None, metavar="NM",
+                   help="a load torque step in N m, opposing the motion when positive (default off; SPEC section 9)")
+    p.add_argument("--load-step-time", type=_float, default=None, metavar="S",
+                   help=f"when the load torque is applied, s (default {LOAD_STEP_TIME_S:g}; a multiple of the step h)")
+
+
 def _add_run_settings(p: argparse.ArgumentParser) -> None:
     lo, hi = R0_RANGE_RAD_S
     p.add_argument("--horizon", type=_float, default=None, help="simulated time in s (default 5, at most 1e5)")
@@ -134,8 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = add_command(sub, "simulate", cmd_simulate, "simulate one step response and print its metrics")
     _add_scenario(sim)
-    sim.add_argument("--gains", type=_gains, default=None,
-                     help="kp,ki,kp1,kd1 (default: the paper's Table 3, 48.1875,96.7149,5.9591,0.5060)")
+    _add_load_step(sim)
+    sim.add_argument("--gains", type=_gains, default=None, help=GAINS_HELP)
     sim.add_argument("--engine", default="exact", choices=["exact", "casadi"],
                      help="exact per-mode engine (default) or the CasADi-integrator cross-check")
     sim.add_argument("--json", action="store_true", help="print the SPEC section 8 JSON object")
@@ -145,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     tune = add_command(sub, "tune", cmd_tune, "run the paper's GA (or a baseline optimiser) once, seeded")
     _add_scenario(tune)
+    _add_load_step(tune)
     tune.add_argument("--ga", default=None, help="GA reading: haupt (default) or matlab")
     tune.add_argument("--optimizer", default="ga", help="ga (default), de, nelder-mead, cma, pymoo-ga")
     tune.add_argument("--budget", type=int, default=None,
@@ -171,7 +182,46 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--budget", type=int, default=None, help="simulations per baseline run (default 4000)")
     _add_ga_knobs(camp)
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    _add_analyses(sub)
     return parser
+
+
+def _add_analyses(sub) -> None:
+    """The questions after the paper (issue 9): limit cycles, robustness, margins."""
+    from .scenario import LIMIT_CYCLE_HORIZON_S as HORIZON_S
+    from .scenario import LIMIT_CYCLE_WINDOW_S as WINDOW_S
+
+    lc = add_command(sub, "limit-cycle", cmd_limit_cycle,
+                     "limit cycles: describing-function prediction and a long exact simulation (SPEC section 9)")
+    _add_scenario(lc)
+    lc.set_defaults(horizon=HORIZON_S)
+    lc.add_argument("--gains", type=_gains, default=None, help=GAINS_HELP)
+    lc.add_argument("--window", type=_float, default=WINDOW_S,
+                    help=f"the measuring window at the end of the simulation, s (default {WINDOW_S:g})")
+    lc.add_argument("--json", action="store_true", help="print the SPEC section 9 JSON object")
+    lc.add_argument("--plot", metavar="FILE.png", help="the loop's frequency response against -1/N(A)")
+
+    rb = add_command(sub, "robustness", cmd_robustness,
+                     "the metrics over a parameter sweep or a seeded Monte Carlo of Table 1 (SPEC section 9)")
+    _add_scenario(rb)
+    _add_load_step(rb)
+    rb.add_argument("--gains", type=_gains, default=None, help=GAINS_HELP)
+    rb.add_argument("--sweep", default=None, metavar="NAME=START:STOP:STEP",
+                    help="NAME: backlash-deg, inertia-ratio, or a Table 1 parameter (Jm, Jl, bm, bl, k, b, Td, Tc)")
+    rb.add_argument("--monte-carlo", type=int, default=None, metavar="N",
+                    help="N plants, every Table 1 parameter uniform within +-SPREAD")
+    rb.add_argument("--spread", type=_float, default=None, help="relative spread of the Monte Carlo (default 0.2)")
+    rb.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo (default 0)")
+    rb.add_argument("--workers", type=int, default=1, help="local worker processes for the Monte Carlo")
+    rb.add_argument("--json", action="store_true", help="print the SPEC section 9 JSON object")
+    rb.add_argument("--plot", metavar="FILE.png", help="the sweep, or the Monte Carlo's distributions")
+
+    mg = add_command(sub, "margins", cmd_margins,
+                     "gain, phase and delay margins and the sensitivity peak, the delay exact (and by Pade)")
+    _add_scenario(mg)
+    mg.add_argument("--gains", type=_gains, default=None, help=GAINS_HELP)
+    mg.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 # ---------------------------------------------------------------------------------------------- commands
@@ -182,7 +232,9 @@ def _scenario(args, model):
     from .scenario import Scenario
 
     sc = Scenario.from_model(model, variant=args.variant, backlash_model=args.backlash_model,
-                             backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0)
+                             backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0,
+                             load_step_nm=getattr(args, "load_step", None),
+                             load_step_time_s=getattr(args, "load_step_time", None))
     _check_r0(sc.r0)
     return sc
 
@@ -238,10 +290,15 @@ def _print_summary(d: dict) -> None:
         print(f"  diverged at t = {d['t_diverged_s']:.6g} s (|wm| or |wl| beyond the divergence bound): "
               "no metrics; the gains are not stabilising in this scenario")
         return
+    from .metrics import LOAD_METRIC_KEYS
+
+    if "load_step_nm" in d:
+        print(f"load step {d['load_step_nm']:g} N m at {d['load_step_time_s']:g} s")
     for key in ("stable", "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
-                "peak_time_s", "steady_state_error", "settled", "n_switches", "chattering"):
-        v = d.get(key)
-        print(f"  {key:20s} {v:.6g}" if isinstance(v, float) else f"  {key:20s} {v}")
+                "peak_time_s", "steady_state_error", "settled", "n_switches", "chattering") + LOAD_METRIC_KEYS:
+        if key in d:
+            v = d[key]
+            print(f"  {key:20s} {v:.6g}" if isinstance(v, float) else f"  {key:20s} {v}")
 
 
 def _check_budget(budget, optimizers) -> None:
@@ -319,6 +376,130 @@ def cmd_campaign(args) -> int:
         print(f"{manifest['n_set_aside_now']} finished runs of other settings, model or code kept in "
               f"{Path(args.out) / 'superseded'}")
     return 0
+
+
+def _plot_output(path):
+    """A ``--plot`` file, its format from the extension, checked before any work (None if not asked for)."""
+    if path is not None and Path(path).suffix.lstrip(".").lower() not in PLOT_FORMATS:
+        raise StudyError(f"--plot {path}: the extension names the format; use .png, .svg or .pdf")
+    return _output(path, "--plot")
+
+
+def _save_figure(fig, plot: Path) -> None:
+    fmt = plot.suffix.lstrip(".").lower()
+    atomic_write(plot, lambda tmp: fig.savefig(tmp, format=fmt, dpi=150))
+
+
+def cmd_limit_cycle(args) -> int:
+    from .limit_cycle import limit_cycle_report
+    from .model_spec import load_model
+
+    plot = _plot_output(args.plot)
+    model = load_model(args.model)
+    sc = _scenario(args, model)
+    d = limit_cycle_report(model, sc.variant, args.gains, sc.backlash_model, sc.backlash_deg, play=sc.play, r0=sc.r0,
+                           horizon=sc.horizon, window=args.window)
+    if plot:
+        from .report.limit_cycle_figures import fig_describing_function_nyquist
+
+        _save_figure(fig_describing_function_nyquist(model, sc.variant, args.gains, backlash_model=sc.backlash_model,
+                                                     backlash_deg=sc.backlash_deg), plot)
+    if args.json:
+        print(json.dumps(d, allow_nan=False))
+        return 0
+    print(f"{sc.variant} | backlash {sc.backlash_model} {sc.backlash_deg} deg | r0 {sc.r0} rad/s")
+    if not d["predicted"]:
+        print("  predicted: no limit cycle (describing function)")
+    for c in d["predicted"]:
+        print(f"  predicted: {c['frequency_rad_s']:.5g} rad/s, amplitude {c['amplitude_rad']:.4g} rad, "
+              f"{'stable' if c['stable'] else 'unstable'}")
+    sim = d["simulated"]
+    if sim["sustained"]:
+        print(f"  simulated: sustained, {sim['frequency_rad_s']:.5g} rad/s, amplitude {sim['amplitude_rad']:.4g} rad "
+              f"(window {sim['window_s']})")
+    else:
+        print(f"  simulated: no sustained oscillation (window {sim['window_s']})")
+    return 0
+
+
+def cmd_robustness(args) -> int:
+    from .model_spec import load_model
+    from .robustness import DEFAULT_SPREAD, robustness_report
+
+    plot = _plot_output(args.plot)
+    model = load_model(args.model)
+    sc = _scenario(args, model)
+    if args.seed < 0:
+        raise StudyError(f"--seed must be >= 0, got {args.seed}")
+    if args.workers < 1:
+        raise StudyError(f"--workers must be >= 1, got {args.workers}")
+    if args.monte_carlo is None and args.spread is not None:
+        raise StudyError("--spread belongs to --monte-carlo N; give both, or use --sweep")
+    d = robustness_report(model, None, args.gains, sweep_spec=args.sweep, monte_carlo_n=args.monte_carlo,
+                          spread=DEFAULT_SPREAD if args.spread is None else args.spread, seed=args.seed,
+                          workers=args.workers, scenario=sc)
+    if plot:
+        _save_figure(_robustness_figure(d), plot)
+    if args.json:
+        print(json.dumps(d, allow_nan=False))
+        return 0
+    import pandas as pd
+
+    rows = pd.DataFrame(d["rows"])
+    key = d["sweep"].replace("-", "_") if "sweep" in d else "sample"
+    cols = [c for c in (key, "gains", "itae", "overshoot_pct", "settling_time_s", "stable", "meets_overshoot_limit")
+            if c in rows]
+    with pd.option_context("display.width", 200, "display.max_rows", 60):
+        print(rows[cols].to_string(index=False, float_format=lambda v: f"{v:.5g}"))
+    limit = d["overshoot_limit_pct"]
+    for name, deg in (d.get("overshoot_limit_backlash_deg") or {}).items():
+        print(f"{name}: the {limit:g} % overshoot limit " + ("holds over the whole sweep" if deg is None
+                                                              else f"is lost at {deg:.4g} deg of backlash"))
+    for s in d.get("summary") or ():
+        print(f"{s['gains']}: {s['n']} plants, {100 * s['share_meets_and_stable']:.1f} % stable and within the "
+              f"{limit:g} % limit, {100 * s['share_diverged']:.1f} % diverged; ITAE mean {_num(s['itae_mean'])}, "
+              f"worst {_num(s['itae_worst'])}")
+    return 0
+
+
+def _num(v) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+def _robustness_figure(d: dict):
+    import pandas as pd
+
+    from .report.robustness_figures import fig_monte_carlo, fig_sweep
+
+    rows = pd.DataFrame(d["rows"])
+    if "sweep" in d:
+        return fig_sweep(rows, d["sweep"], d["overshoot_limit_pct"], limit_at=d.get("overshoot_limit_backlash_deg"))
+    return fig_monte_carlo(rows, d["overshoot_limit_pct"])
+
+
+def cmd_margins(args) -> int:
+    from . import frequency, linear
+    from .model_spec import load_model
+
+    model = load_model(args.model)
+    sc = _scenario(args, model)
+    gains = model.published_gains if args.gains is None else args.gains
+    exact = frequency.margins(model.plant, sc.variant, gains)
+    pade = linear.margins(model.plant, sc.variant, gains)
+    d = {"variant": sc.variant, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, gains))),
+         "exact_delay": _json_safe(exact), f"pade_{linear.PADE_ORDER}": _json_safe(pade)}
+    if args.json:
+        print(json.dumps(d, allow_nan=False))
+        return 0
+    print(f"{sc.variant}: margins of the contact loop cut at the motor-speed measurement (delay exact | Pade "
+          f"{linear.PADE_ORDER})")
+    for k, v in exact.items():
+        print(f"  {k:24s} {v:12.6g}" + (f" | {pade[k]:.6g}" if k in pade else ""))
+    return 0
+
+
+def _json_safe(d: dict) -> dict:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
 def main(argv=None) -> int:

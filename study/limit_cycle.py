@@ -71,11 +71,11 @@ from . import frequency
 from .errors import StudyError
 from .linear import is_stable
 from .model_spec import Model, load_model
-from .scenario import Scenario, check_number
+from .scenario import LIMIT_CYCLE_HORIZON_S, LIMIT_CYCLE_WINDOW_S, Scenario, check_number
 from .simulation import check_gains, simulate
 
-HORIZON_S = 30.0  # the long simulation, s
-WINDOW_S = 10.0  # the measuring window at its end, s
+HORIZON_S = LIMIT_CYCLE_HORIZON_S  # the long simulation, s
+WINDOW_S = LIMIT_CYCLE_WINDOW_S  # the measuring window at its end, s
 WINDOW_PARTS = 5  # sustained: at least MIN_SWITCHES_PER_PART switches in each part of the window
 MIN_SWITCHES_PER_PART = 2
 AMPLITUDE_SPAN = 1e4  # the amplitudes scanned for harmonic balance reach this times alpha

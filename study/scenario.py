@@ -26,6 +26,7 @@ from .model_spec import BACKLASH_MODELS
 
 VARIANTS = ("series", "parallel", "feedback", "pi")
 PLAY_READINGS = ("total", "half")
+LIMIT_CYCLE_HORIZON_S, LIMIT_CYCLE_WINDOW_S = 30.0, 10.0  # the limit-cycle test: a long run, measured at its end
 LOAD_STEP_TIME_S = 2.5  # default time of a load step: the middle of the paper's 5 s horizon
 MAX_HORIZON_S = 1e5  # 10^8 steps of 1 ms: minutes of compute for one gain set; beyond, a typo is likelier
 
