@@ -49,7 +49,7 @@ import scipy.linalg as sla
 
 from . import accumulator as ac
 from .engine import Trace
-from .errors import StudyError
+from .errors import StudyError, ToolError
 from .plant import N_STATES, PARAM_NAMES, param_vector, symbolic_loop
 
 __all__ = ["CasadiEngine", "simulate_casadi", "pade_realisation", "PLUGIN"]
@@ -261,7 +261,7 @@ def _call(F, X0, P):
                 "casadi engine: more mode switches than max_events in one integrator call "
                 "(chattering); use the exact engine (study.simulate), which caps switches per step"
             ) from None
-        raise StudyError(f"casadi engine: the integrator failed: {msg.strip().splitlines()[-1]}") from None
+        raise ToolError(f"casadi engine: the integrator failed: {msg.strip().splitlines()[-1]}") from None
     st = F.stats()
     return r["xf"], r["qf"], int(st.get("n_steps", 0)), int(st.get("n_events", 0))
 

@@ -22,13 +22,10 @@ from pathlib import Path
 from .atomic import atomic_write, check_writable
 from .errors import DEBUG_ENV, StudyError, run_guarded
 from .model_spec import BACKLASH_MODELS
-from .scenario import VARIANTS
+from .scenario import R0_RANGE_RAD_S, VARIANTS, check_r0
 
 PROG = "backlash-study"
 PLOT_FORMATS = ("png", "svg", "pdf")
-# the step amplitudes accepted, rad/s: 1e6 rad/s is about ten million rpm; the squared-error metrics overflow
-# near 1e154 and the mode maps' series near 1e300, so the range is a property of the tool, not of drives
-R0_RANGE_RAD_S = (1e-6, 1e6)
 GAIN_FLAGS = ("--gains", "--lower", "--upper")
 GAINS_HELP = "kp,ki,kp1,kd1 (default: the paper's Table 3, 48.1875,96.7149,5.9591,0.5060)"
 
@@ -228,22 +225,14 @@ def _add_analyses(sub) -> None:
 
 
 def _scenario(args, model):
-    """The scenario of the options, with ``r0`` in :data:`R0_RANGE_RAD_S`."""
+    """The scenario of the options (which checks ``r0`` against :data:`R0_RANGE_RAD_S`)."""
     from .scenario import Scenario
 
     sc = Scenario.from_model(model, variant=args.variant, backlash_model=args.backlash_model,
                              backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0,
                              load_step_nm=getattr(args, "load_step", None),
                              load_step_time_s=getattr(args, "load_step_time", None))
-    _check_r0(sc.r0)
     return sc
-
-
-def _check_r0(r0: float) -> None:
-    lo, hi = R0_RANGE_RAD_S
-    if not lo <= r0 <= hi:
-        raise StudyError(f"r0 = {r0:g} rad/s is outside the accepted range {lo:g} to {hi:g} rad/s; "
-                         "change --r0 (or r0 in the model file)")
 
 
 def _output(path, flag: str):
@@ -358,7 +347,7 @@ def cmd_campaign(args) -> int:
         raise StudyError(f"--backlash-deg must be numbers, got {args.backlash_deg!r}") from None
     optimizers = parse_list(args.optimizer, name="optimizer")
     _check_budget(args.budget, optimizers)
-    _check_r0(model.r0 if args.r0 is None else args.r0)
+    check_r0(model.r0 if args.r0 is None else args.r0)
     df = run_campaign(
         args.out, args.model, variants=parse_list(args.variants, name="variants"),
         backlash_models=parse_list(args.backlash_model, name="backlash-model"), backlash_degs=degs,

@@ -29,7 +29,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg
 
-from .errors import StudyError
+from .errors import StudyError, ToolError
 from .plant import N_STATES, mode_matrices
 
 NC = 6  # quintic: coefficients per delayed signal
@@ -120,7 +120,7 @@ def _share_contact(out, K, ng, target, rows) -> None:
     if 0 in rows:
         for name in ("Phi", "GamH", "A", "B"):
             if not np.allclose(out[name][0], out[name][2], rtol=1e-12, atol=1e-14 * np.abs(out[name][2]).max()):
-                raise StudyError(f"internal: the two contact modes differ in {name}; the kernel assumes they share it")
+                raise ToolError(f"internal: the two contact modes differ in {name}; the kernel assumes they share it")
             out[name][0] = out[name][2]
     for s in (0, 1):
         if s not in rows:

@@ -34,6 +34,7 @@ import pandas as pd
 
 from .errors import StudyError
 from .objective import GENES, CachedObjective
+from .simulation import MAX_GAIN
 
 READINGS = ("haupt", "matlab")
 
@@ -99,6 +100,8 @@ class GASettings:
             raise StudyError("GA bounds need 4 values each (kp, ki, kp1, kd1)")
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo >= 0)):
             raise StudyError("GA bounds must be finite and >= 0 (gains are positive)")
+        if np.any(hi > MAX_GAIN):
+            raise StudyError(f"GA upper bounds must be at most {MAX_GAIN:g} (the largest gain simulated), got {hi.tolist()}")
         if np.any(lo >= hi):
             raise StudyError(f"GA bounds reversed or empty: lower {lo.tolist()} must be below upper {hi.tolist()}")
         if self.reading == "haupt" and round(self.selection_rate * self.population) < 2:

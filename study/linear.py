@@ -172,15 +172,28 @@ def open_loop(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> ct.St
 
 
 def margins(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> dict:
-    """Gain margin (dB), phase margin (deg), crossover frequencies and delay margin (s)."""
+    """Gain margin (dB), phase margin (deg), crossover frequencies, delay margin (s), sensitivity peak ``Ms``."""
     import control as ct
 
     L = open_loop(plant, variant, gains, pade_order)
-    gm, pm, _sm, wpc, wgc, _wms = ct.stability_margins(L)
+    gm, pm, sm, wpc, wgc, _wms = ct.stability_margins(L)
     gm_db = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
-    delay_margin = float(np.deg2rad(pm) / wgc) if np.isfinite(pm) and wgc > 0 else float("inf")
     return {
         "gain_margin_db": gm_db, "phase_margin_deg": float(pm),
         "phase_crossover_rad_s": float(wpc), "gain_crossover_rad_s": float(wgc),
-        "delay_margin_s": delay_margin,
+        "delay_margin_s": _delay_margin(L), "sensitivity_peak": float(1.0 / sm) if sm > 0 else float("inf"),
     }
+
+
+def _delay_margin(L) -> float:
+    """The smallest extra delay that destabilises: min over the gain crossovers of ``(PM mod 360) / w``, s.
+
+    Each crossover's phase margin taken in [0, 360) deg: a crossover with a
+    negative margin of a stable loop (phase lead) still needs a positive delay.
+    """
+    import control as ct
+
+    _gm, pm, _sm, _wpc, wgc, _wms = ct.stability_margins(L, returnall=True)
+    pm, wgc = np.atleast_1d(pm).astype(float), np.atleast_1d(wgc).astype(float)
+    ok = np.isfinite(pm) & (wgc > 0)
+    return float(np.min(np.deg2rad(np.mod(pm[ok], 360.0)) / wgc[ok])) if ok.any() else float("inf")

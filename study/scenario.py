@@ -27,6 +27,9 @@ from .model_spec import BACKLASH_MODELS
 VARIANTS = ("series", "parallel", "feedback", "pi")
 PLAY_READINGS = ("total", "half")
 LIMIT_CYCLE_HORIZON_S, LIMIT_CYCLE_WINDOW_S = 30.0, 10.0  # the limit-cycle test: a long run, measured at its end
+# the step amplitudes accepted, rad/s: 1e6 rad/s is about ten million rpm; the squared-error metrics overflow
+# near 1e154 and the mode maps' series near 1e300, so the range is a property of the tool, not of drives
+R0_RANGE_RAD_S = (1e-6, 1e6)
 LOAD_STEP_TIME_S = 2.5  # default time of a load step: the middle of the paper's 5 s horizon
 MAX_HORIZON_S = 1e5  # 10^8 steps of 1 ms: minutes of compute for one gain set; beyond, a typo is likelier
 
@@ -46,6 +49,14 @@ def check_number(name: str, value, positive: bool = False, signed: bool = False)
     if v < 0 and not signed:
         raise StudyError(f"{name} must be >= 0, got {value}")
     return v
+
+
+def check_r0(r0: float) -> None:
+    """The step amplitude within :data:`R0_RANGE_RAD_S`; a one-line StudyError otherwise."""
+    lo, hi = R0_RANGE_RAD_S
+    if not lo <= r0 <= hi:
+        raise StudyError(f"r0 = {r0:g} rad/s is outside the accepted range {lo:g} to {hi:g} rad/s; "
+                         "change --r0 (or r0 in the model file)")
 
 
 def check_choice(name: str, value, choices) -> str:
@@ -103,6 +114,7 @@ class Scenario:
         set_(self, "backlash_deg", check_number("backlash_deg", self.backlash_deg))
         set_(self, "horizon", check_number("horizon", self.horizon, positive=True))
         set_(self, "r0", check_number("r0", self.r0, positive=True))
+        check_r0(self.r0)
         if self.horizon > MAX_HORIZON_S:
             raise StudyError(f"horizon {self.horizon:g} s is above the limit of {MAX_HORIZON_S:g} s; shorten --horizon")
         set_(self, "load_step_nm", check_number("load step", self.load_step_nm, signed=True))

@@ -82,7 +82,7 @@ def test_baselines_respect_budget_and_bounds(name):
     s = GASettings.from_model(MODEL)
     f = CachedObjective.for_model(MODEL, variant="feedback")
     res = run_optimizer(name, f, s, seed=1, budget=120)
-    assert res.n_simulations <= 120 + s.population  # a batch may finish past the budget
+    assert res.n_simulations <= 120  # the budget is a hard limit
     assert np.all(res.gains >= np.array(s.lower)) and np.all(res.gains <= np.array(s.upper))
     assert np.isfinite(res.objective)
     again = run_optimizer(name, CachedObjective.for_model(MODEL, variant="feedback"), s, seed=1, budget=120)
