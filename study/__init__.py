@@ -11,6 +11,8 @@ The pipeline, one module per stage::
     engine      (exact, casadi by name)    casadi_engine (cross-check)
     simulation  (simulate / evaluate -> Response / DataFrame)
     objective, ga, optimizers, campaign    (tuning, seeded and resumable)
+    frequency, limit_cycle, robustness     (after the paper: margins, limit cycles, sweeps, Monte Carlo)
+    robust_tuning, pareto                  (tuning over plant samples, with margins, multi-objective)
     report      (paper_gains, tables, figures, document: `make report`)
     cli         (backlash-study ...)
 """
