@@ -17,13 +17,20 @@ import pytest
 
 import study
 from study.campaign import run_campaign
+from study.report import beyond as B
 from study.report import tables as T
 from study.report.paper_gains import consistency_table, paper_gains_table
 from study.report.timing import read_log, run_stage
+from study.robustness import MEETS
 
 MODEL = study.load_model()
 TINY = {"population": 8, "generations": 3}
 VERDICTS = {"reproduced", "not reproduced", "underspecified"}
+# the beyond stage shrunk to seconds: the pipeline and the tables' shape are checked, not the report's numbers
+BEYOND_TINY = B.FULL.replace(lc_horizon_s=6.0, lc_window_s=3.0, map_size=2, map_variants=("pi",),
+                             backlash_sweep=(0.0, 3.0, 1.0), plant_factors=(0.5, 2.0, 3), gain_scales=(0.5, 2.0, 3),
+                             mc_samples=12, ga_population=6, ga_generations=2, n_tune=2, n_holdout=10,
+                             pareto_population=8, pareto_generations=2, workers=2)
 
 
 @pytest.fixture(scope="module")
@@ -55,8 +62,10 @@ def built(tmp_path_factory):
     from study.report.figures import build_figures
 
     figs = build_figures(MODEL, res, tables, out / "figures")
+    beyond = B.build_beyond(MODEL, res, tables, tables, out / "figures", BEYOND_TINY)
     md, html = build_document(MODEL, res, tables, out / "figures", out)
-    return {"res": res, "out": out, "tables": tabs, "figs": figs, "md": md.read_text(), "html": html.read_text()}
+    return {"res": res, "out": out, "tables": tabs, "figs": figs, "md": md.read_text(), "html": html.read_text(),
+            "beyond": beyond}
 
 
 def test_ledger_has_a_verdict_for_every_claim(built):
@@ -146,3 +155,111 @@ def test_timing_log_records_each_stage(tmp_path, monkeypatch):
     assert list(df["stage"]) == ["ok-stage", "bad-stage"]
     assert list(df["status"]) == [0, 3]
     assert (df["seconds"] >= 0).all() and (df["run_id"] == "t1").all()
+
+
+# -- the beyond stage ------------------------------------------------------------------------------------------
+
+BEYOND_COLUMNS = {  # a documented subset of each table's columns
+    "gain_sets": ["variant", "gains", "kp", "ki", "kp1", "kd1"],
+    "margins": ["variant", "gains", "stable_linear", "phase_margin_deg", "phase_margin_deg_pade", "gain_margin_db",
+                "gain_margin_db_pade", "delay_margin_s", "sensitivity_peak", "phase_margin_diff_deg"],
+    "limit_cycles": ["variant", "gains", "n_predicted", "n_predicted_stable", "predicted_frequency_rad_s",
+                     "predicted_amplitude_rad", "simulated_sustained", "simulated_frequency_rad_s",
+                     "simulated_amplitude_rad", "diverged", "window_start_s", "window_end_s", "class"],
+    "limit_cycle_map": ["variant", "kp", "ki", "predicted", "simulated", "class", "contact_stable"],
+    "backlash_sweep": ["variant", "backlash_deg", "gains", *B.SWEEP_COLUMNS],
+    "backlash_limit": ["variant", "gains", "limit_backlash_deg", "overshoot_at_model_pct"],
+    "plant_sweeps": ["variant", "parameter", "factor", "value", "gains", *B.SWEEP_COLUMNS],
+    "backlash_gain_map": ["backlash_deg", "gain_scale", "gains", *B.SWEEP_COLUMNS],
+    "monte_carlo": ["variant", "sample", "Jm", "Jl", "k", "Td", "gains", *B.MC_COLUMNS],
+    "monte_carlo_summary": ["variant", "gains", "n", "share_meets_limit", "share_stable", "share_meets_and_stable",
+                            "share_diverged", "itae_median", "itae_worst_ok"],
+    "load_step": ["variant", "gains", "load_step_nm", "load_step_time_s", "load_dip_pct", "load_dip_time_s",
+                  "recovery_time_s", "iae_load", "peak_motor_torque_nm"],
+    "robust_tuning": ["variant", "name", "share_stable", "share_feasible", "itae_mean", "itae_worst", "n_simulations"],
+    "margin_cost": ["variant", "name", "constraint", "itae", "itae_cost_pct", "phase_margin_deg", "sensitivity_peak"],
+    "pareto_front": ["variant", "front", "kp", "ki", "kp1", "kd1", "itae", "overshoot_pct", "delay_margin_s"],
+    "pareto_points": ["variant", "front", "name", "itae", "dominated", "itae_gap_pct"],
+    "config": ["name", "value", "description"],
+}
+
+
+def _beyond_csv(built, name):
+    return pd.read_csv(built["out"] / "tables" / f"beyond_{name}.csv")
+
+
+def test_beyond_writes_every_table_with_its_columns(built):
+    assert set(BEYOND_COLUMNS) == set(B.TABLE_NAMES)
+    for name, cols in BEYOND_COLUMNS.items():
+        df = _beyond_csv(built, name)
+        assert len(df) > 0, name
+        assert [c for c in cols if c not in df.columns] == [], name
+    figs = {p.name for p in (built["out"] / "figures").iterdir()}
+    for f in B.figure_names(BEYOND_TINY):
+        assert f"{f}.png" in figs and f"{f}.svg" in figs, f
+
+
+def test_beyond_gain_sets_are_table3_and_the_campaign_optima(built):
+    sets = built["beyond"]["gain_sets"]
+    best = built["tables"]["best_known"].set_index("variant")
+    for r in sets.itertuples():
+        want = MODEL.published_gains if r.gains == B.TABLE3 else tuple(best.loc[r.variant, list(B.GENES)])
+        assert (r.kp, r.ki, r.kp1, r.kd1) == pytest.approx(tuple(want), rel=1e-12)
+    # the tiny campaigns ran pi and feedback: parallel has Table 3's gains only
+    assert set(sets[sets.gains == B.OPTIMUM]["variant"]) == {"pi", "feedback"}
+    assert set(sets[sets.gains == B.TABLE3]["variant"]) == set(B.VARIANTS)
+
+
+def test_beyond_config_records_what_ran(built):
+    c = _beyond_csv(built, "config").set_index("name")["value"].astype(str)
+    assert c["mc_samples"] == str(BEYOND_TINY.mc_samples) and c["mc_seed"] == str(B.MC_SEED)
+    mc = built["beyond"]["monte_carlo"]
+    assert mc.groupby(["variant", "gains"]).size().eq(BEYOND_TINY.mc_samples).all()
+    # one seed: every variant meets the same plants
+    plants = mc.drop_duplicates(["variant", "sample"]).set_index(["variant", "sample"])["k"].unstack(0)
+    assert (plants.nunique(axis=1) == 1).all()
+
+
+def test_beyond_summary_and_limit_follow_their_rows(built):
+    t = built["beyond"]
+    for r in t["monte_carlo_summary"].itertuples():
+        d = t["monte_carlo"][(t["monte_carlo"].variant == r.variant) & (t["monte_carlo"].gains == r.gains)]
+        assert r.share_stable == pytest.approx(d["stable"].mean())
+        assert r.share_meets_and_stable == pytest.approx((d["stable"] & d[MEETS]).mean())
+    sweep = t["backlash_sweep"]
+    for r in t["backlash_limit"].itertuples():
+        d = sweep[(sweep.variant == r.variant) & (sweep.gains == r.gains)].sort_values("backlash_deg")
+        meets = d[MEETS].to_numpy(bool)
+        if meets.all():
+            assert r.limit_backlash_deg == np.inf
+        else:  # the limit lies in the bracket of the first grid point that breaks it
+            j = int(np.flatnonzero(~meets)[0])
+            hi = d["backlash_deg"].iloc[j]
+            lo = d["backlash_deg"].iloc[j - 1] if j else hi
+            assert lo <= r.limit_backlash_deg <= hi
+
+
+def test_beyond_section_renders_numbers_of_its_tables(built):
+    md, t = built["md"], built["beyond"]
+    assert '## 5. Beyond the paper <a id="beyond"></a>' in md
+    for anchor in ("beyond-margins", "limit-cycles", "robustness", "robust-tuning", "load-step"):
+        assert f'id="{anchor}"' in md
+    m = t["margins"].iloc[0]
+    assert f"{m['phase_margin_deg']:.4f}" in md and f"{m['phase_margin_deg_pade']:.4f}" in md
+    s = t["monte_carlo_summary"].iloc[0]
+    assert f"{s['share_meets_and_stable']:.3f}" in md
+    ls = t["load_step"]
+    assert f"{ls['load_dip_pct'].min():.2f} to {ls['load_dip_pct'].max():.2f} %" in md
+    r = t["robust_tuning"].set_index("name")
+    assert f"{100 * r.loc['robust-mean', 'share_feasible']:.1f} %" in md
+    assert f"{BEYOND_TINY.mc_samples} plants" in md and f"seed {B.MC_SEED}" in md
+    for f in B.figure_names(BEYOND_TINY):
+        assert f"figures/{f}.png" in md, f
+
+
+def test_beyond_stage_without_tables_is_one_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "study.report", "beyond", "--results", str(tmp_path), "--tables",
+                        str(tmp_path / "none"), "--figures", str(tmp_path / "f"), "--out", str(tmp_path / "t")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "best_known.csv" in r.stderr

@@ -3,6 +3,8 @@
     paper-gains --model M --out report/tables
     tables      --model M --results results/report --out report/tables
     figures     --model M --results results/report --tables report/tables --out report/figures
+    beyond      --model M --results results/report --tables report/tables --figures report/figures --out report/tables
+                [--workers N]
     document    --model M --results results/report --tables report/tables --figures report/figures --out report
 
 Errors end with one line on standard error, as in ``backlash-study``
@@ -37,6 +39,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--model", default=None)
     s.add_argument("--results", required=True)
     s.add_argument("--out", required=True)
+    s = sub.add_parser("beyond", help="limit cycles, robustness, robust tuning, load step -> beyond_* tables and figures")
+    s.add_argument("--model", default=None)
+    s.add_argument("--results", required=True)
+    s.add_argument("--tables", required=True)
+    s.add_argument("--figures", required=True)
+    s.add_argument("--out", required=True)
+    s.add_argument("--workers", type=int, default=1)
     for name, helptext in (("figures", "tables -> figures (PNG and SVG)"), ("document", "-> report.md, report.html")):
         s = sub.add_parser(name, help=helptext)
         s.add_argument("--model", default=None)
@@ -69,6 +78,13 @@ def _run(args) -> int:
         from .figures import build_figures
 
         build_figures(model, Path(args.results), Path(args.tables), out)
+    elif args.stage == "beyond":
+        from .beyond import FULL, build_beyond
+
+        if args.workers < 1:
+            raise StudyError(f"--workers must be >= 1, got {args.workers}")
+        build_beyond(model, Path(args.results), Path(args.tables), out, check_folder(args.figures),
+                     FULL.replace(workers=args.workers))
     elif args.stage == "document":
         from .document import build_document
 

@@ -21,9 +21,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .. import limit_cycle as lc
 from ..atomic import atomic_write_text
 from ..campaign import code_version, package_versions
 from ..model_spec import Model
+from ..robustness import MEETS, overshoot_limit_pct
+from . import beyond as B
 from . import tables as T
 from .paper_gains import published
 from .timing import latest_per_stage
@@ -75,6 +78,15 @@ def _load(tables: Path) -> dict[str, pd.DataFrame]:
              "ga_runs", "convergence", "gain_distance", "bounds", "readings", "baselines", "best_known", "margins"]
     out = {n: pd.read_csv(tables / f"{n}.csv") for n in names}
     out["paper_gains"]["stable"] = out["paper_gains"]["stable"].astype(bool)
+    return out | load_beyond(tables)
+
+
+def load_beyond(tables: Path) -> dict[str, pd.DataFrame]:
+    """The beyond stage's tables (:data:`study.report.beyond.TABLE_NAMES`) as ``beyond_<name>``."""
+    from .beyond import TABLE_NAMES
+
+    out = {f"beyond_{n}": pd.read_csv(Path(tables) / f"beyond_{n}.csv") for n in TABLE_NAMES if n != "config"}
+    out["beyond_config"] = pd.read_csv(Path(tables) / "beyond_config.csv", dtype=str)
     return out
 
 
@@ -370,7 +382,8 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
     add(figure("bode", "Bode plot of the loop gain with the margins marked."))
     add(figure("nyquist", "Nyquist plot of the loop gain near -1."))
 
-    add('## 5. Obstacles: what the paper leaves open, and what was chosen <a id="obstacles"></a>\n')
+    add(beyond_section(model, t, prov))
+    add('## 6. Obstacles: what the paper leaves open, and what was chosen <a id="obstacles"></a>\n')
     obstacles = pd.DataFrame([
         ("how C and P are connected (the block diagram is not in the text)",
          "four variants, all reported", "[4.1](#paper-gains), [4.3](#ga-distribution)"),
@@ -389,7 +402,7 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
     ], columns=["open point", "choice", "measured in"])
     add(md_table(obstacles, {c: (c, "") for c in obstacles.columns}) + "\n")
 
-    add('## 6. Provenance <a id="provenance"></a>\n')
+    add('## 7. Provenance <a id="provenance"></a>\n')
     add(f"- code version `{prov['code_version']}`; model `{Path(model.path).name}` sha256 `{prov['model_sha256']}`")
     add(f"- Python {prov['python']} on {prov['machine']} ({prov['processor']}, {prov['cpu_count']} cores)")
     add("- packages: " + ", ".join(f"{k} {v}" for k, v in prov["packages"].items() if v))
@@ -404,6 +417,325 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
     add("\nRebuild everything with `make report`; the tables are in [`tables/`](tables/), the figures in "
         "[`figures/`](figures/) as PNG and SVG, the campaigns' raw runs in `results/report/`.\n")
     return "\n".join(S)
+
+
+# -- section 5: beyond the paper (the tables of study/report/beyond.py) -----------------------------------------
+
+MARGIN_AGREEMENT_DEG = 0.01  # exact-delay and Pade(5) phase margins "agree" when within this, deg
+
+
+def _set_labels(df: pd.DataFrame) -> list[str]:
+    """``variant, Table 3`` / ``variant, optimum`` for each row of a beyond table."""
+    return [f"{v}, {B.SET_LABELS[g]}" for v, g in zip(df["variant"], df["gains"])]
+
+
+def _with_labels(df: pd.DataFrame) -> pd.DataFrame:
+    out = df.copy()
+    out.insert(0, "set", _set_labels(df))
+    return out
+
+
+def _pct(x, spec: str = ".1f") -> str:
+    """A share (0-1) as a percentage."""
+    return fmt(100 * x, spec) + " %"
+
+
+def _config(t: dict) -> pd.Series:
+    return t["beyond_config"].set_index("name")["value"]
+
+
+def beyond_section(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str:
+    """Section 5, "Beyond the paper": margins, limit cycles, robustness, robust and multi-objective tuning, load steps."""
+    return "\n".join([_beyond_intro(model, t, prov), _beyond_margins(t), _beyond_limit_cycles(model, t),
+                      _beyond_robustness(model, t), _beyond_tuning(t, prov), _beyond_load(model, t)])
+
+
+def _beyond_intro(model: Model, t: dict, prov: dict) -> str:
+    m = t["margins"]
+    left_out = sorted(set(m.loc[(m.gains_source == "table3") & ~m["stable_linear"].astype(bool), "variant"])
+                      - set(B.VARIANTS))
+    sec = prov["stage_seconds"].get("beyond")
+    sets = _with_labels(t["beyond_gain_sets"])
+    return "\n".join([
+        '## 5. Beyond the paper <a id="beyond"></a>\n',
+        "The paper judges its controller from one step response of one nominal plant. An engineer deciding whether "
+        "to put these gains on a geared drive asks four more questions: will the backlash make the loop oscillate "
+        "forever, does the tuning survive the real plant, can a GA tune for that directly, and does the speed hold "
+        "when the load pushes back. Each is answered for Table 3's gains and for each variant's reproduced optimum "
+        "(the best-known gains of [4.7](#baselines)), under the variants " + ", ".join(B.VARIANTS)
+        + (f" ({', '.join(left_out)} left out: Table 3's gains make its contact loop unstable, [4.8](#margins))"
+           if left_out else "")
+        + f", with the model's backlash ({model.backlash_model}, {model.backlash_deg:g} deg) and horizon "
+        f"({model.horizon:g} s) unless said otherwise. Sizes, seeds and budgets: "
+        "[`tables/beyond_config.csv`](tables/beyond_config.csv)"
+        + (f"; the stage ran in {sec:.0f} s." if sec is not None else ".") + "\n",
+        md_table(sets, {"set": ("gain set", ""), "kp": ("kp", ".5g"), "ki": ("ki", ".5g"), "kp1": ("kp1", ".5g"),
+                        "kd1": ("kd1", ".5g")}) + "\n"])
+
+
+def _beyond_margins(t: dict) -> str:
+    m = _with_labels(t["beyond_margins"])
+    ok = m[m["stable_linear"].astype(bool)]
+    S = ['### 5.1 Margins with the delay exact <a id="beyond-margins"></a>\n',
+         "The contact loop broken at the motor-speed measurement, with the delay exact in the frequency response "
+         "(`exp(-j w Td)` as python-control frequency-response data, `study/frequency.py`), beside the Pade(5) state "
+         "space of [4.8](#margins); Ms is the sensitivity peak, max |1/(1 + L)| "
+         "([`tables/beyond_margins.csv`](tables/beyond_margins.csv)):\n",
+         md_table(m, {"set": ("gain set", ""), "stable_linear": ("stable", ""),
+                      "phase_margin_deg": ("PM exact (deg)", ".4f"), "phase_margin_deg_pade": ("PM Pade(5) (deg)", ".4f"),
+                      "gain_margin_db": ("GM exact (dB)", ".4f"), "gain_margin_db_pade": ("GM Pade(5) (dB)", ".4f"),
+                      "gain_crossover_rad_s": ("crossover (rad/s)", ".1f"),
+                      "delay_margin_s": ("delay margin (s)", ".3e"), "sensitivity_peak": ("Ms", ".3g"),
+                      "sensitivity_peak_rad_s": ("Ms at (rad/s)", ".1f")}) + "\n"]
+    if len(ok):
+        dpm, dgm = ok["phase_margin_diff_deg"].abs().max(), ok["gain_margin_diff_db"].abs().max()
+        agree = dpm <= MARGIN_AGREEMENT_DEG
+        S.append(("The two agree" if agree else "The two differ") + f": the phase margins by at most {fmt(dpm, '.1e')} "
+                 f"deg, the gain margins by {fmt(dgm, '.1e')} dB"
+                 + (", so the Pade-based margins of the report stand. " if agree else ". ")
+                 + f"The sensitivity peaks, {fmt(ok['sensitivity_peak'].min(), '.3g')} to "
+                 f"{fmt(ok['sensitivity_peak'].max(), '.3g')}, say how close each loop passes to -1.\n")
+    return "\n".join(S)
+
+
+def _cycle_text(r) -> str:
+    """What the simulation shows and what the describing function predicts, for one row of beyond_limit_cycles."""
+    if r["simulated_sustained"]:
+        sim = (f"a sustained cycle of {fmt(r['simulated_amplitude_rad'], '.3g')} rad at "
+               f"{fmt(r['simulated_frequency_rad_s'], '.1f')} rad/s")
+    else:
+        sim = "divergence" if r["diverged"] else "no sustained cycle"
+    if r["n_predicted_stable"]:
+        pred = (f"predicted: {fmt(r['predicted_amplitude_rad'], '.3g')} rad at "
+                f"{fmt(r['predicted_frequency_rad_s'], '.1f')} rad/s")
+    else:
+        pred = "none predicted" + (f", {int(r['n_predicted'])} unstable" if r["n_predicted"] else "")
+    return f"{sim} ({pred})"
+
+
+def _map_text(model: Model, t: dict) -> str:
+    """Per mapped variant: the cells of each class, the agreement where both see a cycle, the marked sets' place."""
+    lm, sets = t["beyond_limit_cycle_map"], t["beyond_gain_sets"]
+    parts = []
+    for v, d in lm.groupby("variant", sort=False):
+        counts = d["class"].value_counts()
+        txt = f"{v}: " + ", ".join(f"{counts.get(c, 0)} {c}" for c in lc.MAP_CLASSES) + f" of {len(d)} cells"
+        both = d[d["class"] == "both"]
+        if len(both):
+            fe = 100 * (both["predicted_frequency_rad_s"] / both["simulated_frequency_rad_s"] - 1)
+            ae = 100 * (both["predicted_amplitude_rad"] / both["simulated_amplitude_rad"] - 1)
+            txt += (f"; where both see a cycle the predicted frequency is {fmt(fe.min(), '+.2f')} to "
+                    f"{fmt(fe.max(), '+.2f')} % and the amplitude {fmt(ae.min(), '+.1f')} to {fmt(ae.max(), '+.1f')} % "
+                    "off the simulated one")
+        opt = sets[(sets.variant == v) & (sets.gains == B.OPTIMUM)]
+        for r in opt.itertuples():
+            inside = d["kp"].min() <= r.kp <= d["kp"].max() and d["ki"].min() <= r.ki <= d["ki"].max()
+            if not inside:
+                txt += f"; its optimum (kp {fmt(r.kp, '.3g')}, ki {fmt(r.ki, '.3g')}) lies outside the map"
+        parts.append(txt)
+    lo, hi = lc.MAP_SPAN
+    size = int(np.sqrt(len(lm) / max(lm["variant"].nunique(), 1)))
+    return (f"The (kp, ki) maps ({size} x {size} points, {lo:g} to {hi:g} times Table 3's, log-spaced; kp1 and kd1 "
+            "at Table 3's; [`tables/beyond_limit_cycle_map.csv`](tables/beyond_limit_cycle_map.csv)): "
+            + "; ".join(parts) + ".\n")
+
+
+def _beyond_limit_cycles(model: Model, t: dict) -> str:
+    c = _config(t)
+    lcy = _with_labels(t["beyond_limit_cycles"])
+    t3 = lcy[lcy["gains"] == B.TABLE3]
+    sustained = [r["variant"] for _, r in t3.iterrows() if r["simulated_sustained"]]
+    S = ['### 5.2 Limit cycles <a id="limit-cycles"></a>\n',
+         "*Will the backlash make the loop oscillate forever?* The describing function is the dual-input (biased) one "
+         "of the dead zone on the twist `theta_d` across the play: at a steady speed the shaft carries the load's "
+         "damping torque `bl r0`, so the gear rests on one edge of the play, and the bias is set so that the mean "
+         "transmitted torque is that torque (`study/limit_cycle.py`). The linear part is the loop as the dead zone "
+         "sees it, `G(jw)`, with the delay exact; harmonic balance `1 + N(A) G(jw) = 0` at each phase crossover gives "
+         "the cycles, Loeb's criterion their stability. The physical model (play in series with the damped shaft) is "
+         "analysed with the same describing function. Each prediction is checked by a "
+         f"{c['lc_horizon_s']} s exact simulation of the step from rest, measured on its last {c['lc_window_s']} s: "
+         f"*sustained* when the backlash keeps switching mode in each of {lc.WINDOW_PARTS} parts of that window "
+         "([`tables/beyond_limit_cycles.csv`](tables/beyond_limit_cycles.csv); amplitudes are half the peak-to-peak "
+         "twist, rad):\n",
+         md_table(lcy, {"set": ("gain set", ""), "n_predicted": ("cycles predicted", ""),
+                        "n_predicted_stable": ("stable", ""), "predicted_frequency_rad_s": ("predicted (rad/s)", ".2f"),
+                        "predicted_amplitude_rad": ("predicted amplitude (rad)", ".3e"),
+                        "simulated_sustained": ("sustained", ""), "simulated_frequency_rad_s": ("simulated (rad/s)", ".2f"),
+                        "simulated_amplitude_rad": ("simulated amplitude (rad)", ".3e"), "class": ("verdict", ""),
+                        "frequency_error_pct": ("frequency error %", "+.2f"),
+                        "amplitude_error_pct": ("amplitude error %", "+.1f")}) + "\n",
+         f"Table 3's gains at {model.backlash_deg:g} deg: " + "; ".join(
+             f"{r['variant']}: {_cycle_text(r)}" for _, r in t3.iterrows()) + ". "
+         + ("The paper's \"negligible oscillation, which indicates system stability\" holds in this sense: no limit "
+            "cycle persists under any of these variants, the oscillation dies out (though the contact loop rings, "
+            "[5.1](#beyond-margins))." if not sustained else
+            "The paper's \"negligible oscillation\" does not hold under " + ", ".join(sustained)
+            + ": the backlash keeps the loop in a permanent limit cycle.") + "\n",
+         _map_text(model, t),
+         "Where the describing function fails: (1) it assumes a near-sinusoidal twist about a slowly varying bias, "
+         "and a one-sided rattle is clipped at the edge for part of its period (the amplitude errors above); "
+         "(2) Loeb's criterion is local and says nothing of the basin: a stable cycle whose basin the step from rest "
+         "(which starts in the middle of the play) misses is *predicted only*; (3) when the loop with the gear out of "
+         "mesh is itself unstable, the crossing near the resonance is gone and nothing is predicted while the "
+         "simulation diverges or cycles (*simulated only* or neither).\n"]
+    for v in B.FULL.map_variants:
+        if v in set(t["beyond_limit_cycle_map"]["variant"]):
+            S.append(figure(f"beyond_limit_cycle_map_{v}", f"Limit cycles over (kp, ki), {v}: describing function "
+                            "and simulation; Table 3's gains (star) and the optimum marked."))
+    S.append(figure("beyond_describing_function", f"G(jw) of the {B.TUNING_VARIANT} optimum (delay exact) against "
+                    "-1/N(A) of the biased dead zone; predicted cycles where they meet."))
+    return "\n".join(S)
+
+
+def _limit_text(x, stop: float) -> str:
+    return f"held to {stop:g}" if x == np.inf else fmt(x, ".3f")
+
+
+def _sweep_ranges(ps: pd.DataFrame) -> pd.DataFrame:
+    """Per swept parameter and gain set: the factors at which the set is stable and meets the limit."""
+    rows = []
+    for (p, v, g), d in ps.groupby(["parameter", "variant", "gains"], sort=False):
+        good = d[d["stable"].astype(bool) & d[MEETS].astype(bool)]["factor"]
+        rows.append({"parameter": p, "set": f"{v}, {B.SET_LABELS[g]}", "points": len(d), "good": len(good),
+                     "lowest": good.min() if len(good) else math.nan, "highest": good.max() if len(good) else math.nan})
+    return pd.DataFrame(rows)
+
+
+def _beyond_robustness(model: Model, t: dict) -> str:
+    c = _config(t)
+    start, stop, step = (float(x) for x in c["backlash_sweep"].split(","))
+    lo, hi, n = c["plant_factors"].split(",")
+    bl = _with_labels(t["beyond_backlash_limit"])
+    bl["limit"] = [_limit_text(x, stop) for x in bl["limit_backlash_deg"]]
+    mcs = _with_labels(t["beyond_monte_carlo_summary"])
+    limit = overshoot_limit_pct(model)
+    pi3 = mcs[(mcs.variant == B.TUNING_VARIANT) & (mcs.gains == B.TABLE3)]
+    S = ['### 5.3 Robustness <a id="robustness"></a>\n',
+         f"*Does the tuning survive the real plant?* The backlash from {start:g} to {stop:g} deg in steps of {step:g}, "
+         f"and the backlash at which each gain set first breaks the {limit:g} % overshoot limit, refined by Brent's "
+         "method on the sweep's bracket ([`tables/beyond_backlash_sweep.csv`](tables/beyond_backlash_sweep.csv), "
+         "[`tables/beyond_backlash_limit.csv`](tables/beyond_backlash_limit.csv)):\n",
+         md_table(bl, {"set": ("gain set", ""), "overshoot_at_model_pct": (f"overshoot at {model.backlash_deg:g} deg %", ".2f"),
+                       "limit": ("limit lost at (deg)", "")}) + "\n",
+         figure("beyond_backlash_sweep", "Overshoot and ITAE against the backlash size; the limit lost where dotted."),
+         f"Jl/Jm (at a fixed total inertia), the shaft stiffness k and the delay Td, each from {lo.strip()} to "
+         f"{hi.strip()} times Table 1's ({n.strip()} points, log-spaced): the range of factors over which each set "
+         "stays stable and within the limit "
+         "([`tables/beyond_plant_sweeps.csv`](tables/beyond_plant_sweeps.csv)):\n",
+         md_table(_sweep_ranges(t["beyond_plant_sweeps"]),
+                  {"parameter": ("parameter", ""), "set": ("gain set", ""), "good": ("points stable and within", ""),
+                   "points": ("of", ""), "lowest": ("lowest factor", ".3g"), "highest": ("highest factor", ".3g")}) + "\n"]
+    for p in B.PLANT_SWEEPS:
+        col = p.replace("-", "_")
+        S.append(figure(f"beyond_sweep_{col}", f"Overshoot and ITAE against {p} (hollow: linearised loop unstable)."))
+    S.append(figure("beyond_backlash_gain_map", f"Overshoot of {B.TUNING_VARIANT} with Table 3's gains over the "
+                    "backlash and a common scale of the gains; the limit contour in red "
+                    "([`tables/beyond_backlash_gain_map.csv`](tables/beyond_backlash_gain_map.csv))."))
+    S.append(f"A Monte Carlo of Table 1: {c['mc_samples']} plants, each parameter drawn uniformly within "
+             f"+-{100 * float(c['mc_spread']):g} % of Table 1's, seed {c['mc_seed']} (the same plants for every gain "
+             "set; bit-identical for any number of workers) "
+             "([`tables/beyond_monte_carlo.csv`](tables/beyond_monte_carlo.csv), summary in "
+             "[`tables/beyond_monte_carlo_summary.csv`](tables/beyond_monte_carlo_summary.csv); worst ITAE over the "
+             "samples that are stable and within the limit):\n")
+    S.append(md_table(mcs, {"set": ("gain set", ""), "share_meets_limit": ("within limit", ".3f"),
+                            "share_stable": ("stable", ".3f"), "share_meets_and_stable": ("both", ".3f"),
+                            "share_diverged": ("diverged", ".3f"), "itae_median": ("median ITAE", ".4f"),
+                            "itae_p95": ("95th pct ITAE", ".4f"), "itae_worst_ok": ("worst ITAE (both)", ".4f"),
+                            "overshoot_max_pct": ("max overshoot %", ".1f")}) + "\n")
+    if len(pi3):
+        r = pi3.iloc[0]
+        best = mcs.loc[mcs["share_meets_and_stable"].idxmax()]
+        S.append(f"Table 3's gains ({B.TUNING_VARIANT}) stay stable and within the limit on "
+                 f"{_pct(r['share_meets_and_stable'])} of the plants; the most robust set here is {best['set']} "
+                 f"({_pct(best['share_meets_and_stable'])}).\n")
+    for v in B.VARIANTS:
+        S.append(figure(f"beyond_monte_carlo_{v}", f"Monte Carlo of Table 1, {v}: ITAE, overshoot and settling time."))
+    return "\n".join(S)
+
+
+def _beyond_tuning(t: dict, prov: dict) -> str:
+    c = _config(t)
+    rt_ = t["beyond_robust_tuning"]
+    mc = t["beyond_margin_cost"]
+    pts = t["beyond_pareto_points"].copy()
+    front = t["beyond_pareto_front"]
+    camp = prov["campaigns"]["ga-haupt"]["settings"]
+    v = rt_["variant"].iloc[0]
+    S = ['### 5.4 Robust and multi-objective tuning <a id="robust-tuning"></a>\n',
+         f"*Can a GA tune for that directly?* On {v}, with small budgets so that the stage stays short: each GA has a "
+         f"population of {c['ga_population']} for {c['ga_generations']} generations (seed {c['ga_seed']}; the "
+         f"campaigns of section 4 use {camp['population']} for {camp['generations']}). The robust GA's objective is "
+         f"the mean (or the worst) ITAE over {c['n_tune']} plants drawn as in the Monte Carlo (seed "
+         f"{c['tuning_seed']}), with the overshoot limit on every one of them; nominal tuning uses Table 1 alone. "
+         f"All are judged on {c['n_holdout']} fresh plants (seed {c['holdout_seed']}) "
+         "([`tables/beyond_robust_tuning.csv`](tables/beyond_robust_tuning.csv)):\n",
+         md_table(rt_, {"name": ("tuning", ""), "kp": ("kp", ".4g"), "ki": ("ki", ".4g"), "kp1": ("kp1", ".4g"),
+                        "kd1": ("kd1", ".4g"), "share_stable": ("held-out stable", ".3f"),
+                        "share_feasible": ("held-out feasible", ".3f"), "itae_mean": ("mean ITAE", ".4f"),
+                        "itae_worst": ("worst ITAE", ".4f"), "overshoot_pct_worst": ("worst overshoot %", ".2f"),
+                        "n_simulations": ("simulations", "")}) + "\n"]
+    r = rt_.set_index("name")
+    if {"nominal", "robust-mean"} <= set(r.index):
+        a, b = r.loc["robust-mean"], r.loc["nominal"]
+        S.append(f"What robust tuning buys on the held-out plants: {_pct(a['share_feasible'])} of them stable and "
+                 f"within the limit with the mean-ITAE robust gains, against {_pct(b['share_feasible'])} with the "
+                 f"nominal GA's at the same budget"
+                 + (f" and {_pct(r.loc['optimum', 'share_feasible'])} with the campaign optimum"
+                    if "optimum" in r.index else "")
+                 + f"; the price is a mean ITAE of {fmt(a['itae_mean'], '.4f')} against {fmt(b['itae_mean'], '.4f')} "
+                 "(over the stable plants).\n")
+    S.append("Margins as constraints: the ITAE optimum at the same budget under a phase-margin, gain-margin or "
+             "sensitivity-peak limit of the contact loop (Pade(5) margins, which agree with the exact delay, "
+             "[5.1](#beyond-margins)) ([`tables/beyond_margin_cost.csv`](tables/beyond_margin_cost.csv)):\n")
+    S.append(md_table(mc, {"constraint": ("constraint", ""), "feasible": ("feasible", ""), "itae": ("ITAE", ".4f"),
+                           "itae_cost_pct": ("ITAE cost %", "+.0f"), "overshoot_pct": ("overshoot %", ".2f"),
+                           "phase_margin_deg": ("PM (deg)", ".1f"), "gain_margin_db": ("GM (dB)", ".2f"),
+                           "sensitivity_peak": ("Ms", ".2f"), "delay_margin_s": ("delay margin (s)", ".2e")}) + "\n")
+    pm = mc[mc["name"] == B.CONSTRAINED_POINT]
+    if len(pm):
+        S.append(f"{B.CONSTRAINED_POINT} costs {fmt(pm['itae_cost_pct'].iloc[0], '+.0f')} % ITAE against the "
+                 f"unconstrained run and multiplies the delay margin by "
+                 f"{fmt(pm['delay_margin_s'].iloc[0] / mc.loc[mc.name == 'unconstrained', 'delay_margin_s'].iloc[0], '.1f')}.\n")
+    S.append(f"Pareto fronts by pymoo's NSGA-II (population {c['pareto_population']}, {c['pareto_generations']} "
+             f"generations, seed {c['pareto_seed']}, the GA's bounds): ITAE against overshoot (no limit imposed) "
+             "and against the delay margin of the contact loop (limit imposed); every feasible gain set evaluated "
+             "counts, and the named sets are placed on them "
+             "([`tables/beyond_pareto_front.csv`](tables/beyond_pareto_front.csv), "
+             "[`tables/beyond_pareto_points.csv`](tables/beyond_pareto_points.csv)):\n")
+    pts["against"] = pts["front"]
+    S.append(md_table(pts, {"against": ("front", ""), "name": ("gain set", ""), "itae": ("ITAE", ".4f"),
+                            "overshoot_pct": ("overshoot %", ".2f"), "delay_margin_s": ("delay margin (s)", ".2e"),
+                            "dominated": ("dominated", ""), "n_dominating": ("by points", ""),
+                            "itae_gap_pct": ("ITAE above the front %", ".1f")}) + "\n")
+    sizes = front.groupby("front", sort=False).size()
+    S.append("Front sizes: " + ", ".join(f"{k} {int(n)} points" for k, n in sizes.items()) + ".\n")
+    S.append(figure("beyond_pareto_overshoot", "ITAE against overshoot: the NSGA-II front and the named gain sets."))
+    S.append(figure("beyond_pareto_delay_margin", "ITAE against the delay margin of the contact loop."))
+    return "\n".join(S)
+
+
+def _beyond_load(model: Model, t: dict) -> str:
+    c = _config(t)
+    ls = _with_labels(t["beyond_load_step"])
+    step, steady = float(c["load_step_nm"]), float(c["steady_torque_nm"])
+    peak = ls["peak_motor_torque_nm"]
+    return "\n".join([
+        '### 5.5 Disturbance rejection <a id="load-step"></a>\n',
+        f"*Does the speed hold when the load pushes back?* A load-torque step of {step:g} N m against the motion at "
+        f"{c['load_step_time_s']} s (SPEC section 9, `--load-step {step:g} --load-step-time {c['load_step_time_s']}`): "
+        f"{fmt(step / steady, '.2g')} times the motor's steady torque `(bm + bl) r0` ({fmt(steady, '.3g')} N m) and "
+        f"{fmt(100 * step / peak.max(), '.2g')} to {fmt(100 * step / peak.min(), '.2g')} % of the peak motor torque of "
+        "the responses, large enough to move the gear and small enough to stay linear in the actuator. The dip of "
+        "`wl` below r0, the time from the step until it stays within 2 %, and the IAE after the step "
+        "([`tables/beyond_load_step.csv`](tables/beyond_load_step.csv)):\n",
+        md_table(ls, {"set": ("gain set", ""), "load_dip_pct": ("dip %", ".2f"), "load_dip_time_s": ("dip at (s)", ".3f"),
+                      "recovery_time_s": ("recovery (s)", ".3f"), "iae_load": ("IAE after (rad)", ".4f"),
+                      "itae": ("ITAE (rad s)", ".4f"), "peak_motor_torque_nm": ("peak Tm (N m)", ".1f")}) + "\n",
+        f"The dip spans {fmt(ls['load_dip_pct'].min(), '.2f')} to {fmt(ls['load_dip_pct'].max(), '.2f')} %, the "
+        f"recovery {fmt(ls['recovery_time_s'].min(), '.3f')} to {fmt(ls['recovery_time_s'].max(), '.3f')} s; the "
+        "integral action removes the offset in every case.\n",
+        figure("beyond_load_step", "The load speed around the load-torque step."),
+    ])
 
 
 HTML_CSS = """
