@@ -95,7 +95,18 @@ PAPER_TABLES := $(patsubst %,$(OUT)/tables/%.csv,paper_gains consistency engine_
 TABLES := $(PAPER_TABLES) $(patsubst %,$(OUT)/tables/%.csv,$(TABLE_NAMES))
 FIGURE_NAMES := fig4_pi fig4_parallel fig4_feedback fig4_series convergence itae_distribution gains_pairs bode nyquist consistency
 FIGURES := $(foreach f,$(FIGURE_NAMES),$(OUT)/figures/$(f).png $(OUT)/figures/$(f).svg)
-.PRECIOUS: $(CAMPAIGNS)
+# beyond the paper (study/report/beyond.py: TABLE_NAMES, figure_names()): limit cycles, robustness, robust and
+# multi-objective tuning, load step; about 2 min on 2 workers, so kept like the campaigns
+BEYOND_TABLE_NAMES := config gain_sets margins limit_cycles limit_cycle_map backlash_sweep backlash_limit plant_sweeps \
+	backlash_gain_map monte_carlo monte_carlo_summary load_step robust_tuning margin_cost pareto_front pareto_points
+BEYOND_FIGURE_NAMES := limit_cycle_map_pi limit_cycle_map_parallel describing_function backlash_sweep \
+	sweep_inertia_ratio sweep_k sweep_Td backlash_gain_map monte_carlo_pi monte_carlo_parallel monte_carlo_feedback \
+	load_step pareto_overshoot pareto_delay_margin
+BEYOND_TABLES := $(patsubst %,$(OUT)/tables/beyond_%.csv,$(BEYOND_TABLE_NAMES))
+BEYOND_FIGURES := $(foreach f,$(BEYOND_FIGURE_NAMES),$(OUT)/figures/beyond_$(f).png $(OUT)/figures/beyond_$(f).svg)
+BEYOND_CODE := study/report/beyond.py study/report/figures.py study/report/limit_cycle_figures.py \
+	study/report/robustness_figures.py study/report/tuning_figures.py
+.PRECIOUS: $(CAMPAIGNS) $(BEYOND_TABLES) $(BEYOND_FIGURES)
 
 report: $(OUT)/report.html $(OUT)/report.md ## the whole study: campaigns, tables, figures, report/report.{md,html}
 	@$(PY) -m study.report.timing $(TIMES) --summary
@@ -124,7 +135,13 @@ $(FIGURES) &: $(TABLES) study/report/figures.py | $(STAMP)
 	$(TIMED) figures -- $(PY) -m study.report figures --model $(MODEL) --results $(RESULTS) --tables $(OUT)/tables \
 		--out $(OUT)/figures
 
-$(OUT)/report.md $(OUT)/report.html &: $(TABLES) $(FIGURES) study/report/document.py | $(STAMP)
+# the optima come from the tables (best_known.csv); the analyses are engine modules (study/*.py)
+$(BEYOND_TABLES) $(BEYOND_FIGURES) &: $(TABLES) $(MODEL) $(ENGINE) $(BEYOND_CODE) | $(STAMP)
+	$(TIMED) beyond -- $(PY) -m study.report beyond --model $(MODEL) --results $(RESULTS) --tables $(OUT)/tables \
+		--figures $(OUT)/figures --out $(OUT)/tables --workers $(WORKERS)
+
+$(OUT)/report.md $(OUT)/report.html &: $(TABLES) $(FIGURES) $(BEYOND_TABLES) $(BEYOND_FIGURES) study/report/document.py \
+		| $(STAMP)
 	$(TIMED) document -- $(PY) -m study.report document --model $(MODEL) --results $(RESULTS) --tables $(OUT)/tables \
 		--figures $(OUT)/figures --out $(OUT)
 

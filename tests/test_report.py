@@ -10,6 +10,7 @@ with one line.
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -263,3 +264,16 @@ def test_beyond_stage_without_tables_is_one_line(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "best_known.csv" in r.stderr
+
+
+def _make_list(name: str) -> list[str]:
+    """A ``NAME := a b c`` list of the Makefile (continuation lines joined)."""
+    text = (Path(__file__).resolve().parents[1] / "Makefile").read_text().replace("\\\n", " ")
+    m = re.search(rf"^{name} := (.*)$", text, flags=re.M)
+    assert m, name
+    return m.group(1).split()
+
+
+def test_makefile_declares_every_beyond_target():
+    assert _make_list("BEYOND_TABLE_NAMES") == list(B.TABLE_NAMES)
+    assert ["beyond_" + f for f in _make_list("BEYOND_FIGURE_NAMES")] == B.figure_names(B.FULL)

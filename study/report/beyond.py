@@ -544,8 +544,8 @@ def build_figures(model: Model, t: dict[str, pd.DataFrame], out: Path, config: B
         m = t["limit_cycle_map"][t["limit_cycle_map"]["variant"] == v]
         paths += save(lf.fig_limit_cycle_map(m, model, pts, title=f"limit cycles over (kp, ki), {v}"), out,
                       f"beyond_limit_cycle_map_{v}")
-    paths += save(lf.fig_describing_function_nyquist(model, TUNING_VARIANT, _describing_function_gains(t)), out,
-                  "beyond_describing_function")
+    _, g = describing_function_case(sets, t["limit_cycle_map"])
+    paths += save(lf.fig_describing_function_nyquist(model, TUNING_VARIANT, g), out, "beyond_describing_function")
     bl = t["backlash_limit"]
     limit_at = {f"{r.variant}, {SET_LABELS[r.gains]}": r.limit_backlash_deg for r in bl.itertuples()}
     paths += save(rf.fig_sweep(_labelled(t["backlash_sweep"]), rb.BACKLASH, limit, limit_at=limit_at), out,
@@ -568,12 +568,24 @@ def build_figures(model: Model, t: dict[str, pd.DataFrame], out: Path, config: B
     return paths
 
 
-def _describing_function_gains(t: dict[str, pd.DataFrame]) -> tuple:
-    """The gain set of the describing-function figure: the tuning variant's optimum (Table 3's if absent)."""
-    s = t["gain_sets"]
-    d = s[(s.variant == TUNING_VARIANT) & (s.gains == OPTIMUM)]
-    d = d if len(d) else s[(s.variant == TUNING_VARIANT) & (s.gains == TABLE3)]
-    return tuple(d[list(GENES)].to_numpy(float)[0])
+def describing_function_case(gain_sets: pd.DataFrame, lc_map: pd.DataFrame) -> tuple[str, tuple]:
+    """The gain set of the describing-function figure: ``(label, gains)``.
+
+    The :data:`TUNING_VARIANT` map's cell nearest Table 3's (in log distance) where both the describing
+    function and the simulation see a cycle, kp1 and kd1 Table 3's; without one, the variant's optimum
+    (Table 3's gains if there is none).
+    """
+    d = lc_map[(lc_map["variant"] == TUNING_VARIANT) & (lc_map["class"] == "both")]
+    pub = gain_sets[(gain_sets.variant == TUNING_VARIANT) & (gain_sets.gains == TABLE3)][list(GENES)].to_numpy(float)[0]
+    if len(d):
+        dist = np.log(d["kp"].to_numpy(float) / pub[0]) ** 2 + np.log(d["ki"].to_numpy(float) / pub[1]) ** 2
+        r = d.iloc[int(np.argmin(dist))]
+        return (f"{TUNING_VARIANT}, kp {r['kp']:.4g}, ki {r['ki']:.4g} (a cell of the map where both see a cycle)",
+                (float(r["kp"]), float(r["ki"]), float(pub[2]), float(pub[3])))
+    opt = gain_sets[(gain_sets.variant == TUNING_VARIANT) & (gain_sets.gains == OPTIMUM)]
+    if len(opt):
+        return f"{TUNING_VARIANT}, optimum", tuple(opt[list(GENES)].to_numpy(float)[0])
+    return f"{TUNING_VARIANT}, Table 3", tuple(pub)
 
 
 def build_beyond(model: Model, results: Path, tables_dir: Path, out_tables: Path, out_figures: Path,

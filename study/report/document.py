@@ -422,6 +422,7 @@ def render_markdown(model: Model, t: dict[str, pd.DataFrame], prov: dict) -> str
 # -- section 5: beyond the paper (the tables of study/report/beyond.py) -----------------------------------------
 
 MARGIN_AGREEMENT_DEG = 0.01  # exact-delay and Pade(5) phase margins "agree" when within this, deg
+FRONT_PHRASE = {"overshoot": "an overshoot", "delay-margin": "a delay margin"}  # "at ... at least as good"
 
 
 def _set_labels(df: pd.DataFrame) -> list[str]:
@@ -582,13 +583,23 @@ def _beyond_limit_cycles(model: Model, t: dict) -> str:
         if v in set(t["beyond_limit_cycle_map"]["variant"]):
             S.append(figure(f"beyond_limit_cycle_map_{v}", f"Limit cycles over (kp, ki), {v}: describing function "
                             "and simulation; Table 3's gains (star) and the optimum marked."))
-    S.append(figure("beyond_describing_function", f"G(jw) of the {B.TUNING_VARIANT} optimum (delay exact) against "
-                    "-1/N(A) of the biased dead zone; predicted cycles where they meet."))
+    label, _ = B.describing_function_case(t["beyond_gain_sets"], t["beyond_limit_cycle_map"])
+    S.append(figure("beyond_describing_function", f"G(jw) (delay exact) against -1/N(A) of the biased dead zone, "
+                    f"{label}; predicted cycles where they meet."))
     return "\n".join(S)
 
 
 def _limit_text(x, stop: float) -> str:
     return f"held to {stop:g}" if x == np.inf else fmt(x, ".3f")
+
+
+def _limit_sentence(bl: pd.DataFrame, start: float, stop: float) -> str:
+    held = bl[bl["limit_backlash_deg"] == np.inf]
+    lost = bl[bl["limit_backlash_deg"] < np.inf]
+    if not len(lost):
+        return f"No gain set breaks the limit anywhere from {start:g} to {stop:g} deg.\n"
+    return ("The limit is lost at " + ", ".join(f"{fmt(r.limit_backlash_deg, '.2f')} deg ({r.set})" for r in lost.itertuples())
+            + (f"; {len(held)} of the sets hold it to {stop:g} deg" if len(held) else "") + ".\n")
 
 
 def _sweep_ranges(ps: pd.DataFrame) -> pd.DataFrame:
@@ -617,6 +628,7 @@ def _beyond_robustness(model: Model, t: dict) -> str:
          "[`tables/beyond_backlash_limit.csv`](tables/beyond_backlash_limit.csv)):\n",
          md_table(bl, {"set": ("gain set", ""), "overshoot_at_model_pct": (f"overshoot at {model.backlash_deg:g} deg %", ".2f"),
                        "limit": ("limit lost at (deg)", "")}) + "\n",
+         _limit_sentence(bl, start, stop),
          figure("beyond_backlash_sweep", "Overshoot and ITAE against the backlash size; the limit lost where dotted."),
          f"Jl/Jm (at a fixed total inertia), the shaft stiffness k and the delay Td, each from {lo.strip()} to "
          f"{hi.strip()} times Table 1's ({n.strip()} points, log-spaced): the range of factors over which each set "
@@ -645,9 +657,13 @@ def _beyond_robustness(model: Model, t: dict) -> str:
     if len(pi3):
         r = pi3.iloc[0]
         best = mcs.loc[mcs["share_meets_and_stable"].idxmax()]
+        gap = mcs["share_meets_limit"] - mcs["share_meets_and_stable"]
         S.append(f"Table 3's gains ({B.TUNING_VARIANT}) stay stable and within the limit on "
                  f"{_pct(r['share_meets_and_stable'])} of the plants; the most robust set here is {best['set']} "
-                 f"({_pct(best['share_meets_and_stable'])}).\n")
+                 f"({_pct(best['share_meets_and_stable'])}). Between {_pct(gap.min())} and {_pct(gap.max())} of the "
+                 "plants, per set, meet the limit over the step although their linearised contact loop is unstable "
+                 "(SPEC's `stable` is that linear test): over the horizon their simulated response neither diverges nor "
+                 "breaks the limit.\n")
     for v in B.VARIANTS:
         S.append(figure(f"beyond_monte_carlo_{v}", f"Monte Carlo of Table 1, {v}: ITAE, overshoot and settling time."))
     return "\n".join(S)
@@ -706,12 +722,30 @@ def _beyond_tuning(t: dict, prov: dict) -> str:
     S.append(md_table(pts, {"against": ("front", ""), "name": ("gain set", ""), "itae": ("ITAE", ".4f"),
                             "overshoot_pct": ("overshoot %", ".2f"), "delay_margin_s": ("delay margin (s)", ".2e"),
                             "dominated": ("dominated", ""), "n_dominating": ("by points", ""),
-                            "itae_gap_pct": ("ITAE above the front %", ".1f")}) + "\n")
+                            "itae_gap_pct": ("ITAE gap to the front %", ".1f")}) + "\n")
     sizes = front.groupby("front", sort=False).size()
-    S.append("Front sizes: " + ", ".join(f"{k} {int(n)} points" for k, n in sizes.items()) + ".\n")
+    S.append("Front sizes: " + ", ".join(f"{k} {int(n)} points" for k, n in sizes.items()) + ". " + _pareto_text(pts) + "\n")
     S.append(figure("beyond_pareto_overshoot", "ITAE against overshoot: the NSGA-II front and the named gain sets."))
     S.append(figure("beyond_pareto_delay_margin", "ITAE against the delay margin of the contact loop."))
     return "\n".join(S)
+
+
+def _pareto_text(pts: pd.DataFrame) -> str:
+    """Which named sets the fronts dominate, and which lie beyond them (the front's budget did not reach them)."""
+    out = []
+    for against, d in pts.groupby("front", sort=False):
+        dom = d[d["dominated"].astype(bool)]
+        beyond = d[~d["dominated"].astype(bool) & (d["itae_gap_pct"] < 0)]
+        txt = f"Against {against}: " + ("; ".join(
+            f"{r.name} is dominated (the front reaches {fmt(r.itae_gap_pct, '.1f')} % less ITAE at {FRONT_PHRASE[against]} at "
+            "least as good)" for r in dom.itertuples()) or "no named set is dominated")
+        if len(beyond):
+            txt += "; " + "; ".join(f"{r.name} lies below the front ({fmt(-r.itae_gap_pct, '.1f')} % less ITAE than "
+                                    f"any front point at {FRONT_PHRASE[against]} at least as good)"
+                                    for r in beyond.itertuples())
+            txt += ": NSGA-II's small budget does not reach it"
+        out.append(txt + ".")
+    return " ".join(out)
 
 
 def _beyond_load(model: Model, t: dict) -> str:
@@ -719,21 +753,23 @@ def _beyond_load(model: Model, t: dict) -> str:
     ls = _with_labels(t["beyond_load_step"])
     step, steady = float(c["load_step_nm"]), float(c["steady_torque_nm"])
     peak = ls["peak_motor_torque_nm"]
+    unrecovered = list(ls.loc[~np.isfinite(ls["recovery_time_s"]), "set"])
     return "\n".join([
         '### 5.5 Disturbance rejection <a id="load-step"></a>\n',
         f"*Does the speed hold when the load pushes back?* A load-torque step of {step:g} N m against the motion at "
         f"{c['load_step_time_s']} s (SPEC section 9, `--load-step {step:g} --load-step-time {c['load_step_time_s']}`): "
         f"{fmt(step / steady, '.2g')} times the motor's steady torque `(bm + bl) r0` ({fmt(steady, '.3g')} N m) and "
         f"{fmt(100 * step / peak.max(), '.2g')} to {fmt(100 * step / peak.min(), '.2g')} % of the peak motor torque of "
-        "the responses, large enough to move the gear and small enough to stay linear in the actuator. The dip of "
+        "the responses. The dip of "
         "`wl` below r0, the time from the step until it stays within 2 %, and the IAE after the step "
         "([`tables/beyond_load_step.csv`](tables/beyond_load_step.csv)):\n",
         md_table(ls, {"set": ("gain set", ""), "load_dip_pct": ("dip %", ".2f"), "load_dip_time_s": ("dip at (s)", ".3f"),
                       "recovery_time_s": ("recovery (s)", ".3f"), "iae_load": ("IAE after (rad)", ".4f"),
                       "itae": ("ITAE (rad s)", ".4f"), "peak_motor_torque_nm": ("peak Tm (N m)", ".1f")}) + "\n",
         f"The dip spans {fmt(ls['load_dip_pct'].min(), '.2f')} to {fmt(ls['load_dip_pct'].max(), '.2f')} %, the "
-        f"recovery {fmt(ls['recovery_time_s'].min(), '.3f')} to {fmt(ls['recovery_time_s'].max(), '.3f')} s; the "
-        "integral action removes the offset in every case.\n",
+        f"recovery {fmt(ls['recovery_time_s'].min(), '.3f')} to {fmt(ls['recovery_time_s'].max(), '.3f')} s"
+        + (f"; no return to within 2 % before the horizon for {'; '.join(unrecovered)}." if unrecovered
+           else "; every set comes back to within 2 % before the horizon.") + "\n",
         figure("beyond_load_step", "The load speed around the load-torque step."),
     ])
 
