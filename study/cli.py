@@ -219,6 +219,18 @@ def _add_analyses(sub) -> None:
     _add_scenario(mg)
     mg.add_argument("--gains", type=_gains, default=None, help=GAINS_HELP)
     mg.add_argument("--json", action="store_true", help="print one JSON object")
+    mg.add_argument("--plot", metavar="FILE.png", help="Bode plot of the loop gain, delay exact beside Pade")
+
+    pa = add_command(sub, "pareto", cmd_pareto,
+                     "a Pareto front of ITAE against overshoot or delay margin (pymoo's NSGA-II), seeded")
+    _add_scenario(pa)
+    pa.add_argument("--against", default="overshoot", choices=["overshoot", "delay-margin"],
+                    help="the second objective (default overshoot)")
+    pa.add_argument("--gains", type=_gains, default=None, help="a gain set to place on the front (default Table 3)")
+    _add_ga_knobs(pa)
+    pa.add_argument("--seed", type=int, default=0, help="NSGA-II's seed (default 0)")
+    pa.add_argument("--json", action="store_true", help="print one JSON object: the front and the placed gain set")
+    pa.add_argument("--plot", metavar="FILE.png", help="the front, the gain set marked")
 
 
 # ---------------------------------------------------------------------------------------------- commands
@@ -473,8 +485,13 @@ def cmd_margins(args) -> int:
     model = load_model(args.model)
     sc = _scenario(args, model)
     gains = model.published_gains if args.gains is None else args.gains
+    plot = _plot_output(args.plot)
     exact = frequency.margins(model.plant, sc.variant, gains)
     pade = linear.margins(model.plant, sc.variant, gains)
+    if plot:
+        from .report.margin_figures import fig_loop_bode
+
+        _save_figure(fig_loop_bode(model.plant, sc.variant, gains), plot)
     d = {"variant": sc.variant, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, gains))),
          "exact_delay": _json_safe(exact), f"pade_{linear.PADE_ORDER}": _json_safe(pade)}
     if args.json:
@@ -485,6 +502,48 @@ def cmd_margins(args) -> int:
     for k, v in exact.items():
         print(f"  {k:24s} {v:12.6g}" + (f" | {pade[k]:.6g}" if k in pade else ""))
     return 0
+
+
+def cmd_pareto(args) -> int:
+    from .ga import GASettings
+    from .model_spec import load_model
+    from .pareto import FRONTS, pareto_front, place_on_front, point_metrics
+
+    if args.seed < 0:
+        raise StudyError(f"--seed must be >= 0, got {args.seed}")
+    plot = _plot_output(args.plot)
+    model = load_model(args.model)
+    sc = _scenario(args, model)
+    settings = GASettings.from_model(model, **ga_overrides(args))
+    scenario = {k: getattr(sc, k) for k in ("backlash_model", "backlash_deg", "play", "horizon", "r0")}
+    front = pareto_front(model, sc.variant, args.against, settings, seed=args.seed, **scenario)
+    name = "table3" if args.gains is None else "given"
+    gains = model.published_gains if args.gains is None else args.gains
+    placed = place_on_front(front, point_metrics(model, sc.variant, {name: gains}, **scenario), args.against)
+    if plot:
+        from .objective import Objective
+        from .report.tuning_figures import fig_pareto
+
+        _save_figure(fig_pareto(front, placed, args.against, Objective.from_model(model).overshoot_limit_pct), plot)
+    d = {**sc.as_dict(), "against": args.against, "seed": args.seed, "population": settings.population,
+         "generations": settings.generations, **{k: int(front.attrs[k]) for k in ("n_evaluated", "n_feasible")},
+         "front": _records(front), "placed": _records(placed)}
+    if args.json:
+        print(json.dumps(d, allow_nan=False))
+        return 0
+    col = FRONTS[args.against]
+    print(f"{sc.variant}: {len(front)} non-dominated gain sets of {d['n_evaluated']} evaluated, ITAE against {col}")
+    print(front[["kp", "ki", "kp1", "kd1", "itae", col]].to_string(index=False, float_format=lambda v: f"{v:.5g}"))
+    p = d["placed"][0]
+    print(f"{name}: ITAE {_num(p['itae'])}, {col} {_num(p[col])}: "
+          + (f"dominated by {p['n_dominating']} front points" if p["dominated"] else "not dominated by the front"))
+    return 0
+
+
+def _records(df) -> list[dict]:
+    """A DataFrame's rows as JSON-safe dicts (null for NaN, plain Python numbers)."""
+    return [_json_safe({k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()})
+            for row in df.to_dict(orient="records")]
 
 
 def _json_safe(d: dict) -> dict:

@@ -124,6 +124,10 @@ BAD_INPUT = [
     (["limit-cycle", "--variant", "cascade"], "unknown variant 'cascade'"),
     (["limit-cycle", "--plot", "{file}/p.png"], "precious.txt is a file, not a folder"),
     (["margins", "--gains", "1,2,3"], "--gains needs 4"),
+    (["margins", "--plot", "{tmp}/b.bmp"], "use .png, .svg or .pdf"),
+    (["pareto", "--against", "cost"], "invalid choice: 'cost'"),
+    (["pareto", "--seed=-1"], "--seed must be >= 0"),
+    (["pareto", "--population", "1"], "population must be at least 2"),
     # tune
     (["tune", "--population", "1"], "population must be at least 2"),
     (["tune", "--generations", "-1"], "generations must be >= 0"),

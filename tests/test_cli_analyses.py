@@ -90,3 +90,23 @@ def test_text_outputs(capsys):
     assert "plants," in capsys.readouterr().out
     assert main(["margins"]) == 0
     assert "phase_margin_deg" in capsys.readouterr().out
+
+
+def test_pareto_json_front_is_non_dominated_and_seeded(capsys, tmp_path):
+    argv = ["pareto", "--population", "10", "--generations", "4", "--seed", "2", "--json"]
+    a = run_json(capsys, *argv)
+    b = run_json(capsys, *argv, "--plot", str(tmp_path / "front.png"))
+    assert a == b and (tmp_path / "front.png").stat().st_size > 1000
+    front = a["front"]
+    assert front and a["n_evaluated"] <= 10 * 5 and a["n_feasible"] >= len(front)
+    pts = [(r["itae"], r["overshoot_pct"]) for r in front]
+    for i, (ei, oi) in enumerate(pts):
+        assert not any(ej <= ei and oj <= oi and (ej < ei or oj < oi) for j, (ej, oj) in enumerate(pts) if j != i)
+    placed = a["placed"][0]
+    assert placed["name"] == "table3"
+    assert placed["itae"] == study.simulate(MODEL, trajectory=False).metrics["itae"]
+
+
+def test_margins_plot_is_an_svg(capsys, tmp_path):
+    assert main(["margins", "--variant", "feedback", "--plot", str(tmp_path / "bode.svg")]) == 0
+    assert (tmp_path / "bode.svg").read_bytes().lstrip().startswith(b"<?xml")
