@@ -63,6 +63,7 @@ bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one 
 	$(PY) bench/bench_simulate.py
 	$(PY) bench/bench_ga.py
 	$(PY) bench/bench_step.py
+	$(PY) bench/bench_analyses.py
 
 # ---------------------------------------------------------------------------------------------------------------
 # The report: model file and code -> campaigns -> tables -> figures -> report.md / report.html.
