@@ -211,6 +211,8 @@ def _add_analyses(sub) -> None:
     rb.add_argument("--spread", type=_float, default=None, help="relative spread of the Monte Carlo (default 0.2)")
     rb.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo (default 0)")
     rb.add_argument("--workers", type=int, default=1, help="local worker processes for the Monte Carlo")
+    rb.add_argument("--limit-cycles", action="store_true",
+                    help="with --monte-carlo: also whether each plant oscillates forever (a 30 s run more per plant)")
     rb.add_argument("--json", action="store_true", help="print the SPEC section 9 JSON object")
     rb.add_argument("--plot", metavar="FILE.png", help="the sweep, or the Monte Carlo's distributions")
 
@@ -434,11 +436,12 @@ def cmd_robustness(args) -> int:
         raise StudyError(f"--seed must be >= 0, got {args.seed}")
     if args.workers < 1:
         raise StudyError(f"--workers must be >= 1, got {args.workers}")
-    if args.monte_carlo is None and args.spread is not None:
-        raise StudyError("--spread belongs to --monte-carlo N; give both, or use --sweep")
+    for flag, given in (("--spread", args.spread is not None), ("--limit-cycles", args.limit_cycles)):
+        if args.monte_carlo is None and given:
+            raise StudyError(f"{flag} belongs to --monte-carlo N; give both, or use --sweep")
     d = robustness_report(model, None, args.gains, sweep_spec=args.sweep, monte_carlo_n=args.monte_carlo,
                           spread=DEFAULT_SPREAD if args.spread is None else args.spread, seed=args.seed,
-                          workers=args.workers, scenario=sc)
+                          workers=args.workers, scenario=sc, limit_cycles=args.limit_cycles)
     if plot:
         _save_figure(_robustness_figure(d), plot)
     if args.json:
@@ -459,7 +462,8 @@ def cmd_robustness(args) -> int:
     for s in d.get("summary") or ():
         print(f"{s['gains']}: {s['n']} plants, {100 * s['share_meets_and_stable']:.1f} % stable and within the "
               f"{limit:g} % limit, {100 * s['share_diverged']:.1f} % diverged; ITAE mean {_num(s['itae_mean'])}, "
-              f"worst {_num(s['itae_worst'])}")
+              f"worst {_num(s['itae_worst'])}" + (f"; {100 * s['share_limit_cycle']:.1f} % oscillate forever"
+                                                    if "share_limit_cycle" in s else ""))
     return 0
 
 

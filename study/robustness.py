@@ -357,9 +357,33 @@ def sample_plants(model: Model, n: int, spread: float = DEFAULT_SPREAD, seed: in
     return [with_plant(model, **{p: nominal[p] * f for p, f in zip(PLANT_PARAMS, row)}) for row in factors]
 
 
-def _sample_rows(models: list[Model], first: int, scenario: Scenario, sets: dict, engine) -> pd.DataFrame:
+LIMIT_CYCLE_COLUMNS = ("limit_cycle", "limit_cycle_frequency_rad_s", "limit_cycle_amplitude_rad")
+
+
+def limit_cycle_columns(model: Model, scenario: Scenario, sets: dict) -> dict:
+    """Whether each gain set oscillates forever on this plant: :func:`study.limit_cycle.measure_limit_cycle`.
+
+    ``limit_cycle`` (the long exact simulation keeps switching the backlash mode
+    over its measuring window without diverging, SPEC section 9), its frequency
+    (rad/s) and amplitude (rad, half the peak-to-peak twist; NaN without a cycle).
+    """
+    from .limit_cycle import measure_limit_cycle  # its frequency responses import python-control
+
+    cycles = [measure_limit_cycle(model, scenario.variant, g, scenario.backlash_model, scenario.backlash_deg,
+                                  scenario.play, scenario.r0) for g in sets.values()]
+    return {"limit_cycle": [c.sustained for c in cycles],
+            "limit_cycle_frequency_rad_s": [c.frequency_rad_s if c.sustained else np.nan for c in cycles],
+            "limit_cycle_amplitude_rad": [c.amplitude_rad if c.sustained else np.nan for c in cycles]}
+
+
+def _sample_rows(models: list[Model], first: int, scenario: Scenario, sets: dict, engine,
+                 limit_cycles: bool = False) -> pd.DataFrame:
     """The Monte Carlo rows of consecutive samples ``first, first + 1, ...`` (also a worker's task)."""
     frames = [evaluate_sets(m, scenario, sets, engine) for m in models]
+    if limit_cycles:
+        for m, f in zip(models, frames):
+            for k, v in limit_cycle_columns(m, scenario, sets).items():
+                f[k] = np.asarray(v, dtype=bool if k == "limit_cycle" else float)
     leading = [{"sample": first + i, **m.plant.as_dict()} for i, m in enumerate(models)]
     return assemble(frames, leading, sets, overshoot_limit_pct(models[0]))
 
@@ -367,7 +391,7 @@ def _sample_rows(models: list[Model], first: int, scenario: Scenario, sets: dict
 def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread: float = DEFAULT_SPREAD, seed: int = 0, *,
                 scenario: Scenario | None = None, backlash_model: str | None = None, backlash_deg: float | None = None,
                 horizon: float | None = None, r0: float | None = None, play: str | None = None, engine="exact",
-                workers: int = 1) -> pd.DataFrame:
+                workers: int = 1, limit_cycles: bool = False) -> pd.DataFrame:
     """Every gain set on ``n`` plants drawn by :func:`sample_plants` (each Table 1 parameter within +-``spread``).
 
     Parameters
@@ -381,6 +405,10 @@ def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread
         Processes (1: this one). Samples are drawn here and split in
         contiguous chunks; each sample is simulated alone, so the table is
         bit-identical for any number of workers.
+    limit_cycles : bool
+        Also ask, for every row, whether the gain set oscillates forever on that
+        plant (:func:`limit_cycle_columns`: one 30 s exact simulation more per
+        row, about 10 ms).
     (others as :func:`sweep`)
 
     Returns
@@ -388,7 +416,8 @@ def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread
     pandas.DataFrame
         One row per (sample, gain set), sample-major: ``sample``, the sampled
         parameters (:data:`PLANT_PARAMS`, SI), ``gains`` (the name), then the
-        columns of :func:`study.evaluate` and ``meets_overshoot_limit``.
+        columns of :func:`study.evaluate` and ``meets_overshoot_limit`` (and
+        :data:`LIMIT_CYCLE_COLUMNS` with ``limit_cycles``).
     """
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise StudyError(f"workers must be a whole number >= 1, got {workers!r}")
@@ -397,11 +426,11 @@ def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread
                            horizon=horizon, r0=r0, play=play)
     models = sample_plants(model, n, spread, seed)
     if workers == 1 or n == 1:
-        return _sample_rows(models, 0, scenario, sets, engine)
+        return _sample_rows(models, 0, scenario, sets, engine, limit_cycles)
     size = math.ceil(n / (4 * workers))  # a few chunks per worker: balanced when some plants simulate longer
     starts = range(0, n, size)
     with ProcessPoolExecutor(max_workers=min(int(workers), len(starts))) as ex:
-        futures = [ex.submit(_sample_rows, models[s:s + size], s, scenario, sets, engine) for s in starts]
+        futures = [ex.submit(_sample_rows, models[s:s + size], s, scenario, sets, engine, limit_cycles) for s in starts]
         return pd.concat([f.result() for f in futures], ignore_index=True)
 
 
@@ -416,7 +445,8 @@ def summarise_monte_carlo(df: pd.DataFrame) -> pd.DataFrame:
         ``share_diverged``, ``itae_mean``, ``itae_median``, ``itae_p95``,
         ``itae_worst`` (rad s, over the samples that did not diverge),
         ``itae_worst_ok`` (over those that meet the limit and are stable),
-        ``overshoot_max_pct``, ``settling_time_max_s`` (NaN if a sample did not settle).
+        ``overshoot_max_pct``, ``settling_time_max_s`` (NaN if a sample did not settle), and
+        ``share_limit_cycle`` when the table has the ``limit_cycle`` column.
     """
     rows = []
     for name, d in df.groupby("gains", sort=False):
@@ -432,6 +462,7 @@ def summarise_monte_carlo(df: pd.DataFrame) -> pd.DataFrame:
             "itae_worst_ok": itae[meets & stable].max() if (meets & stable).any() else np.nan,
             "overshoot_max_pct": np.nanmax(d["overshoot_pct"].to_numpy(float)) if fin.size else np.nan,
             "settling_time_max_s": settle.max() if np.all(np.isfinite(settle)) else np.nan,
+            **({"share_limit_cycle": d["limit_cycle"].to_numpy(bool).mean()} if "limit_cycle" in d else {}),
         })
     return pd.DataFrame(rows)
 
@@ -551,7 +582,7 @@ def robustness_report(model: Model, variant: str | None = None, gains=None, *, s
                       monte_carlo_n: int | None = None, spread: float = DEFAULT_SPREAD, seed: int = 0, workers: int = 1,
                       scenario: Scenario | None = None, backlash_model: str | None = None, backlash_deg: float | None = None,
                       horizon: float | None = None, r0: float | None = None, play: str | None = None,
-                      engine="exact") -> dict:
+                      engine="exact", limit_cycles: bool = False) -> dict:
     """The JSON object of ``backlash-study robustness --json`` (SPEC section 9): a sweep or a Monte Carlo.
 
     Parameters
@@ -562,6 +593,9 @@ def robustness_report(model: Model, variant: str | None = None, gains=None, *, s
         The number of Monte Carlo samples (``--monte-carlo N``), with ``spread``
         (``--spread``), ``seed`` (``--seed``) and ``workers``. Exactly one of
         ``sweep_spec`` and ``monte_carlo_n``.
+    limit_cycles : bool
+        A Monte Carlo also says whether each row oscillates forever (``--limit-cycles``,
+        :data:`LIMIT_CYCLE_COLUMNS`; the summary then has ``share_limit_cycle``).
     (others as :func:`sweep`)
 
     Returns
@@ -602,10 +636,12 @@ def robustness_report(model: Model, variant: str | None = None, gains=None, *, s
             out["overshoot_limit_backlash_deg"] = {
                 k: json_value(limit_on_sweep(model, sc, sets[k], d, engine=engine)) for k, d in df.groupby("gains", sort=False)}
         return out
-    df = monte_carlo(model, None, sets, monte_carlo_n, spread, seed, scenario=sc, workers=workers, engine=engine)
+    df = monte_carlo(model, None, sets, monte_carlo_n, spread, seed, scenario=sc, workers=workers, engine=engine,
+                     limit_cycles=limit_cycles)
+    cycle_keys = list(LIMIT_CYCLE_COLUMNS) if limit_cycles else []
     out.update({"monte_carlo": {"n": int(monte_carlo_n), "spread": float(spread), "seed": int(seed)},
                 "parameters": list(PLANT_PARAMS), "summary": json_rows(summarise_monte_carlo(df)),
-                "rows": json_rows(df[["sample", *PLANT_PARAMS, *row_keys(sc)]])})
+                "rows": json_rows(df[["sample", *PLANT_PARAMS, *row_keys(sc), *cycle_keys]])})
     return out
 
 

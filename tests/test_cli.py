@@ -119,6 +119,7 @@ BAD_INPUT = [
     (["robustness", "--monte-carlo", "5", "--spread", "1.5"], "spread"),
     (["robustness", "--sweep", "k=1000:2000:1000", "--spread", "0.1"], "--spread belongs to --monte-carlo"),
     (["robustness", "--monte-carlo", "5", "--seed=-2"], "--seed must be >= 0"),
+    (["robustness", "--sweep", "k=1000:2000:1000", "--limit-cycles"], "--limit-cycles belongs to --monte-carlo"),
     (["robustness", "--sweep", "k=1000:2000:1000", "--plot", "{tmp}/p.gif"], "use .png, .svg or .pdf"),
     (["limit-cycle", "--window", "40"], "window"),
     (["limit-cycle", "--variant", "cascade"], "unknown variant 'cascade'"),

@@ -222,3 +222,25 @@ def test_figures(model, table3):
         rf.fig_heatmap(sw, "backlash_deg", "kp", "itae")  # two gain sets per cell
     for f in (fig, fig2, fig3):
         matplotlib.pyplot.close(f)
+
+
+def test_monte_carlo_limit_cycles_match_the_long_simulation():
+    """The limit-cycle column of a Monte Carlo row is measure_limit_cycle on that row's plant."""
+    from study.limit_cycle import measure_limit_cycle
+    from study.robustness import LIMIT_CYCLE_COLUMNS, monte_carlo, sample_plants, summarise_monte_carlo
+
+    model = study.load_model()
+    ringing = {"ringing": (57.8, 96.7149, 5.9591, 0.5060)}  # kp x 1.2: a limit cycle on the nominal plant
+    df = monte_carlo(model, "pi", ringing, 4, 0.05, seed=3, limit_cycles=True)
+    assert set(LIMIT_CYCLE_COLUMNS) <= set(df.columns)
+    plants = sample_plants(model, 4, 0.05, seed=3)
+    for i in (0, 3):
+        c = measure_limit_cycle(plants[i], "pi", ringing["ringing"])
+        assert bool(df["limit_cycle"].iloc[i]) == c.sustained
+        if c.sustained:
+            assert df["limit_cycle_frequency_rad_s"].iloc[i] == c.frequency_rad_s
+    assert df["limit_cycle"].any()  # +-5 % around a cycling plant keeps some cycles
+    share = summarise_monte_carlo(df)["share_limit_cycle"].iloc[0]
+    assert share == df["limit_cycle"].mean()
+    two = monte_carlo(model, "pi", ringing, 4, 0.05, seed=3, limit_cycles=True, workers=2)
+    assert df.equals(two)
