@@ -90,10 +90,14 @@ WIDE_UPPER := 500,1000,100,10
 
 CAMPAIGNS := $(addsuffix /results.parquet,$(addprefix $(RESULTS)/,ga-haupt ga-matlab bounds-tight bounds-wide readings \
 	baselines))
-TABLE_NAMES := ledger closest_reading ga_distribution ga_runs convergence gain_distance bounds readings baselines \
+TABLE_NAMES := closest_reading ga_distribution ga_runs convergence gain_distance bounds readings baselines \
 	best_known margins
 PAPER_TABLES := $(patsubst %,$(OUT)/tables/%.csv,paper_gains consistency engine_check)
 TABLES := $(PAPER_TABLES) $(patsubst %,$(OUT)/tables/%.csv,$(TABLE_NAMES))
+# the claim ledger judges the tables and the beyond stage's limit cycles (study/report/tables.py: LEDGER_INPUTS),
+# so it is a stage of its own, after beyond
+LEDGER := $(OUT)/tables/ledger.csv
+LEDGER_INPUTS := paper_gains consistency ga_distribution bounds readings best_known margins beyond_limit_cycles
 FIGURE_NAMES := fig4_pi fig4_parallel fig4_feedback fig4_series convergence itae_distribution gains_pairs bode nyquist consistency
 FIGURES := $(foreach f,$(FIGURE_NAMES),$(OUT)/figures/$(f).png $(OUT)/figures/$(f).svg)
 # beyond the paper (study/report/beyond.py: TABLE_NAMES, figure_names()): limit cycles, robustness, robust and
@@ -107,6 +111,9 @@ BEYOND_TABLES := $(patsubst %,$(OUT)/tables/beyond_%.csv,$(BEYOND_TABLE_NAMES))
 BEYOND_FIGURES := $(foreach f,$(BEYOND_FIGURE_NAMES),$(OUT)/figures/beyond_$(f).png $(OUT)/figures/beyond_$(f).svg)
 BEYOND_CODE := study/report/beyond.py study/report/figures.py study/report/limit_cycle_figures.py \
 	study/report/robustness_figures.py study/report/tuning_figures.py
+# the document's code: its module and the names it imports from the others (rules, gain-set names, stage times)
+DOCUMENT_CODE := study/report/document.py study/report/tables.py study/report/beyond.py study/report/paper_gains.py \
+	study/report/timing.py
 .PRECIOUS: $(CAMPAIGNS) $(BEYOND_TABLES) $(BEYOND_FIGURES)
 
 report: $(OUT)/report.html $(OUT)/report.md ## the whole study: campaigns, tables, figures, report/report.{md,html}
@@ -129,22 +136,40 @@ $(CAMPAIGNS): $(RESULTS)/%/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
 $(PAPER_TABLES) &: $(MODEL) $(ENGINE) study/report/paper_gains.py | $(STAMP)
 	$(TIMED) paper-gains -- $(PY) -m study.report paper-gains --model $(MODEL) --out $(OUT)/tables
 
-$(filter-out $(PAPER_TABLES),$(TABLES)) &: $(CAMPAIGNS) $(PAPER_TABLES) study/report/tables.py | $(STAMP)
+# the tables read the campaigns and paper_gains.csv; the margins table is computed by the engine (study/linear.py)
+$(filter-out $(PAPER_TABLES),$(TABLES)) &: $(CAMPAIGNS) $(OUT)/tables/paper_gains.csv $(MODEL) $(ENGINE) \
+		study/report/tables.py | $(STAMP)
 	$(TIMED) tables -- $(PY) -m study.report tables --model $(MODEL) --results $(RESULTS) --out $(OUT)/tables
 
-$(FIGURES) &: $(TABLES) study/report/figures.py | $(STAMP)
+# the Fig. 4 reproductions are simulated: the model and the engine are read too
+$(FIGURES) &: $(TABLES) $(MODEL) $(ENGINE) study/report/figures.py study/report/paper_gains.py | $(STAMP)
 	$(TIMED) figures -- $(PY) -m study.report figures --model $(MODEL) --results $(RESULTS) --tables $(OUT)/tables \
 		--out $(OUT)/figures
 
-# the optima come from the tables (best_known.csv); the analyses are engine modules (study/*.py)
-$(BEYOND_TABLES) $(BEYOND_FIGURES) &: $(TABLES) $(MODEL) $(ENGINE) $(BEYOND_CODE) | $(STAMP)
+# the optima come from the tables stage's best_known.csv (the only table it reads, so the ledger can come after
+# it); the analyses are engine modules (study/*.py)
+$(BEYOND_TABLES) $(BEYOND_FIGURES) &: $(OUT)/tables/best_known.csv $(MODEL) $(ENGINE) $(BEYOND_CODE) | $(STAMP)
 	$(TIMED) beyond -- $(PY) -m study.report beyond --model $(MODEL) --results $(RESULTS) --tables $(OUT)/tables \
 		--figures $(OUT)/figures --out $(OUT)/tables --workers $(WORKERS)
 
-$(OUT)/report.md $(OUT)/report.html &: $(TABLES) $(FIGURES) $(BEYOND_TABLES) $(BEYOND_FIGURES) study/report/document.py \
+$(LEDGER): $(patsubst %,$(OUT)/tables/%.csv,$(LEDGER_INPUTS)) $(MODEL) study/report/tables.py study/report/beyond.py \
 		| $(STAMP)
+	$(TIMED) ledger -- $(PY) -m study.report ledger --model $(MODEL) --tables $(OUT)/tables --out $(OUT)/tables
+
+# The document reads every table (the ledger included), the figures (embedded in the HTML), the campaigns'
+# manifests and the model (provenance), and timings.tsv for the stages' wall times. timings.tsv is order-only:
+# every stage appends to it, the document's own time included after the document is written, so as a normal
+# prerequisite it would always be newer and a second `make report` would never be a no-op; the times it quotes
+# are those of the stages that built the files. provenance.json (what the provenance section was built from) is
+# the stage's third target.
+$(OUT)/report.md $(OUT)/report.html $(OUT)/tables/provenance.json &: $(TABLES) $(LEDGER) $(FIGURES) $(BEYOND_TABLES) \
+		$(BEYOND_FIGURES) $(CAMPAIGNS) $(MODEL) $(ENGINE) $(DOCUMENT_CODE) | $(STAMP) $(TIMES)
 	$(TIMED) document -- $(PY) -m study.report document --model $(MODEL) --results $(RESULTS) --tables $(OUT)/tables \
 		--figures $(OUT)/figures --out $(OUT)
+
+# only when it is missing (a stage creates it when it first logs a time)
+$(TIMES):
+	mkdir -p $(@D) && touch $@
 
 clean-report: ## remove report/ and the tables and figures (keeps the expensive campaign results)
 	rm -rf $(OUT)

@@ -7,6 +7,7 @@ self-contained, numbers in the text are those of the tables, bad input ends
 with one line.
 """
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -64,7 +65,9 @@ def built(tmp_path_factory):
 
     figs = build_figures(MODEL, res, tables, out / "figures")
     beyond = B.build_beyond(MODEL, res, tables, tables, out / "figures", BEYOND_TINY)
+    T.build_ledger(MODEL, tables)  # after beyond: the ledger reads beyond_limit_cycles.csv
     md, html = build_document(MODEL, res, tables, out / "figures", out)
+    tabs["ledger"] = pd.read_csv(tables / "ledger.csv")
     return {"res": res, "out": out, "tables": tabs, "figs": figs, "md": md.read_text(), "html": html.read_text(),
             "beyond": beyond}
 
@@ -72,8 +75,9 @@ def built(tmp_path_factory):
 def test_ledger_has_a_verdict_for_every_claim(built):
     L = built["tables"]["ledger"]
     claims = set(L["claim"])
-    for c in ("Table 1 plant", "Backlash 1 degree", "Table 2 GA", "Table 3 gains are the GA's optimum",
-              "Table 3 ITAE", "Fig. 4 overshoot", "Fig. 4 rise time", "Fig. 4 stable", "Design spec: overshoot < 20 %"):
+    for c in ("Table 1 plant", "Backlash size", "Table 2 GA", "Table 3 gains are the GA's optimum",
+              "Table 3 ITAE", "Fig. 4 overshoot", "Fig. 4 rise time", "Fig. 4 stable", T.LIMIT_CYCLE_CLAIM,
+              "Design spec: overshoot limit"):
         assert c in claims
     assert set(L["verdict"]) <= VERDICTS
     assert L["evidence"].str.startswith("#").all()
@@ -86,7 +90,7 @@ def test_table3_itae_verdict_follows_the_numbers(built):
     L = built["tables"]["ledger"].set_index("claim")
     pg = pd.read_csv(built["out"] / "tables" / "paper_gains.csv")
     closest = np.nanmin(np.abs(pg["itae"] / MODEL.published["itae"] - 1))
-    want = "reproduced" if closest <= T.TOL_ITAE_REL else "not reproduced"
+    want = "reproduced" if closest <= T.RULES["Table 3 ITAE"].threshold else "not reproduced"
     assert L.loc["Table 3 ITAE", "verdict"] == want
 
 
@@ -277,3 +281,227 @@ def _make_list(name: str) -> list[str]:
 def test_makefile_declares_every_beyond_target():
     assert _make_list("BEYOND_TABLE_NAMES") == list(B.TABLE_NAMES)
     assert ["beyond_" + f for f in _make_list("BEYOND_FIGURE_NAMES")] == B.figure_names(B.FULL)
+
+
+# -- the ledger's rules, the paper's numbers, the limit-cycle verdict, the stages' files -----------------------
+
+NEGATED = {"<=": ">", ">=": "<", "<": ">=", ">": "<="}
+
+
+def _ledger(built, rules=T.RULES, limit_cycles=None, model=MODEL) -> pd.DataFrame:
+    """The ledger recomputed from the built tables (the ledger stage's inputs), by claim."""
+    tables = built["out"] / "tables"
+    t = {n: pd.read_csv(tables / f"{n}.csv") for n in T.LEDGER_INPUTS}
+    lc = t["beyond_limit_cycles"] if limit_cycles is None else limit_cycles
+    return T.ledger_table(model, T.read_paper_gains(tables), t["consistency"], t["ga_distribution"], t["bounds"],
+                          t["readings"], t["best_known"], t["margins"], lc, rules=rules).set_index("claim")
+
+
+def test_every_verdict_comes_from_a_rule_or_is_underspecified(built):
+    L = built["tables"]["ledger"].set_index("claim")
+    assert _ledger(built)["verdict"].equals(L["verdict"])  # the helper is the stage
+    for claim, verdict in L["verdict"].items():
+        assert claim in T.RULES or claim in T.UNDERSPECIFIED_CLAIMS, claim
+        assert (verdict == T.UNDERSPECIFIED) == (claim in T.UNDERSPECIFIED_CLAIMS), claim
+    rules = T.ledger_rules_table()
+    assert list(rules["claim"]) == [*T.UNDERSPECIFIED_CLAIMS, *T.RULES]
+    for r in T.RULES.values():  # the report prints every rule
+        assert r.measure in built["md"] and r.why in built["md"]
+
+
+def test_a_changed_rule_changes_its_verdict_and_no_other(built):
+    base = _ledger(built)["verdict"]
+    judged = [c for c in T.RULES if c in base.index]
+    assert len(judged) >= 8
+    for claim in judged:
+        rule = T.RULES[claim]
+        flipped = _ledger(built, rules={**T.RULES, claim: rule.replace(op=NEGATED[rule.op])})["verdict"]
+        assert {base[claim], flipped[claim]} == {T.REPRODUCED, T.NOT_REPRODUCED}, claim
+        assert flipped.drop(claim).equals(base.drop(claim)), claim
+
+
+def test_itae_verdict_moves_with_its_threshold(built):
+    pg = T.read_paper_gains(built["out"] / "tables")
+    err = float(np.min(np.abs(pg.loc[pg["stable"], "itae"] / MODEL.published["itae"] - 1)))
+    rule = T.RULES["Table 3 ITAE"]
+    assert _ledger(built, {**T.RULES, "Table 3 ITAE": rule.replace(threshold=1.01 * err)}).loc[
+        "Table 3 ITAE", "verdict"] == T.REPRODUCED
+    assert _ledger(built, {**T.RULES, "Table 3 ITAE": rule.replace(threshold=0.99 * err)}).loc[
+        "Table 3 ITAE", "verdict"] == T.NOT_REPRODUCED
+
+
+def test_verdict_rule_never_passes_a_missing_measure():
+    rule = T.VerdictRule("x", ">=", 1.0, "-", "why")
+    assert rule.verdict(2.0) == T.REPRODUCED and rule.verdict(0.5) == T.NOT_REPRODUCED
+    assert rule.verdict(float("nan")) == T.NOT_REPRODUCED
+    assert rule.replace(op="<").verdict(float("nan")) == T.NOT_REPRODUCED
+    with pytest.raises(ValueError, match="op"):
+        T.VerdictRule("x", "==", 1.0, "-", "why")
+
+
+REPORT_SOURCES = ("document.py", "figures.py", "tables.py", "beyond.py", "limit_cycle_figures.py",
+                  "robustness_figures.py", "tuning_figures.py")
+
+
+def _number_patterns(value: float) -> list[str]:
+    """Regexes for ``value`` typed as a number: its spellings as a whole token; a whole number only as a
+    percentage (``20 %``), since ``20`` alone is also a dB factor or a figure size."""
+    if float(value).is_integer():
+        return [rf"(?<![\w.]){int(value)}(\.0+)?\s*%"]
+    spellings = {repr(float(value)), f"{value:g}", f"{value:.4f}"}
+    return [rf"(?<![\w.]){re.escape(s)}(?![\w.])" for s in spellings]
+
+
+def test_no_paper_number_is_typed_in_the_report_modules():
+    """Every [published] value (Table 3's gains and ITAE, Fig. 4's overshoot and rise time, the limit) comes
+    from the model file; a typed copy in the report's code would not follow a corrected model."""
+    folder = Path(__file__).resolve().parents[1] / "study" / "report"
+    assert set(MODEL.published) >= {"kp", "ki", "kp1", "kd1", "itae", "overshoot_pct", "rise_time_s",
+                                    "overshoot_limit_pct"}
+    found = []
+    for name in REPORT_SOURCES:
+        for i, line in enumerate((folder / name).read_text().splitlines(), 1):
+            for key, value in MODEL.published.items():
+                if any(re.search(p, line) for p in _number_patterns(value)):
+                    found.append(f"{name}:{i}: {key} = {value:g}: {line.strip()}")
+    assert found == []
+
+
+def test_the_patterns_catch_a_typed_number():
+    assert re.search(_number_patterns(0.0897)[0], 'label="paper\'s ITAE 0.0897"')
+    assert any(re.search(p, "kd1 0.5060") for p in _number_patterns(0.506))
+    assert re.search(_number_patterns(20.0)[0], '"overshoot < 20 %"')
+    assert not re.search(_number_patterns(20.0)[0], "20 * np.log10(mag)")
+    assert not any(re.search(p, "MC_SEED = 20260901, 8.55") for p in _number_patterns(8.5))
+
+
+def test_the_paper_numbers_in_the_text_follow_the_model(built):
+    from study.report import document as D
+
+    pub = {**MODEL.published, "kp": 11.25, "ki": 22.5, "kp1": 3.25, "kd1": 0.125, "itae": 0.1234,
+           "overshoot_pct": 7.25, "rise_time_s": 0.61, "overshoot_limit_pct": 15.0}
+    ga = {**MODEL.ga, "population": 30, "mutation_rate": 0.15, "selection_rate": 0.4, "generations": 70}
+    other = dataclasses.replace(MODEL, published=pub, ga=ga)
+    L = _ledger(built, model=other)
+    assert L.loc["Table 3 gains are the GA's optimum", "paper_value"] == "kp 11.2500, ki 22.5000, kp1 3.2500, kd1 0.1250"
+    assert L.loc["Table 3 ITAE", "paper_value"] == "0.1234"
+    assert L.loc["Fig. 4 overshoot", "paper_value"] == "7.25 %" and L.loc["Fig. 4 rise time", "paper_value"] == "0.610 s"
+    assert L.loc["Design spec: overshoot limit", "paper_value"] == "overshoot < 15 %"
+    assert L.loc["Table 2 GA", "paper_value"].startswith("population 30, mutation 0.15, selection 0.4, 70 generations")
+    # the tables that carry the paper's numbers as values, recomputed for the other model
+    t = D.load_tables(built["out"] / "tables") | {"ledger": L.reset_index(), "consistency": consistency_table(other)}
+    prov = D.provenance(other, built["res"], pd.DataFrame(columns=["stage", "seconds"]))
+    md = D.render_markdown(other, t, prov)
+    for typed in ("0.0897", "8.5 %", "0.72 s", "48.1875", "96.7149", "population 40"):
+        assert typed not in md, typed
+    assert "### 4.2 Can ITAE 0.1234, 7.25 % and 0.61 s hold together?" in md
+    assert "kp 11.25, ki 22.5, kp1 3.25, kd1 0.125, ITAE 0.1234" in md and "population 30" in md
+
+
+def _limit_cycle_claim(tables: Path) -> pd.Series:
+    T.build_ledger(MODEL, tables)
+    return pd.read_csv(tables / "ledger.csv").set_index("claim").loc[T.LIMIT_CYCLE_CLAIM]
+
+
+def test_oscillation_verdict_follows_beyond_limit_cycles(built, tmp_path):
+    import shutil
+
+    tables = tmp_path / "tables"
+    shutil.copytree(built["out"] / "tables", tables)
+    path = tables / "beyond_limit_cycles.csv"
+    lc = pd.read_csv(path)
+    t3 = lc[lc["gains"] == B.TABLE3]
+    assert set(t3["variant"]) == set(B.VARIANTS)
+    row = _limit_cycle_claim(tables)
+    settles = not (t3["simulated_sustained"] | t3["diverged"]).any()
+    assert row["verdict"] == (T.REPRODUCED if settles else T.NOT_REPRODUCED)
+    assert row["evidence"] == "#limit-cycles" and 'id="limit-cycles"' in built["md"]
+    for v in B.VARIANTS:
+        assert f"{v}: " in row["reproduced"]
+    # every Table 3 response settles -> reproduced; one sustained cycle -> not, with its amplitude and frequency
+    calm = lc.assign(simulated_sustained=False, diverged=False)
+    calm.to_csv(path, index=False)
+    assert _limit_cycle_claim(tables)["verdict"] == T.REPRODUCED
+    pi3 = (calm["variant"] == "pi") & (calm["gains"] == B.TABLE3)
+    cycling = calm.copy()
+    cycling.loc[pi3, ["simulated_sustained", "simulated_amplitude_rad", "simulated_frequency_rad_s"]] = [True, 0.0021, 151.3]
+    cycling.to_csv(path, index=False)
+    row = _limit_cycle_claim(tables)
+    assert row["verdict"] == T.NOT_REPRODUCED and "pi: sustained, 0.0021 rad at 151.3 rad/s" in row["reproduced"]
+    # the optimum's cycle is not the paper's claim
+    opt_only = calm.copy()
+    opt_only.loc[(calm["gains"] == B.OPTIMUM), "simulated_sustained"] = True
+    opt_only.to_csv(path, index=False)
+    assert _limit_cycle_claim(tables)["verdict"] == T.REPRODUCED
+    # a divergence is not negligible either
+    diverging = calm.copy()
+    diverging.loc[(calm["variant"] == "feedback") & (calm["gains"] == B.TABLE3), "diverged"] = True
+    diverging.to_csv(path, index=False)
+    row = _limit_cycle_claim(tables)
+    assert row["verdict"] == T.NOT_REPRODUCED and "feedback: diverges" in row["reproduced"]
+    # the rule decides: allowing one oscillating variant makes the cycling table pass
+    lenient = {**T.RULES, T.LIMIT_CYCLE_CLAIM: T.RULES[T.LIMIT_CYCLE_CLAIM].replace(threshold=1)}
+    assert _ledger(built, lenient, limit_cycles=cycling).loc[T.LIMIT_CYCLE_CLAIM, "verdict"] == T.REPRODUCED
+    # and section 5.2 says what the ledger says
+    from study.report import document as D
+
+    cycling.to_csv(path, index=False)
+    T.build_ledger(MODEL, tables)
+    md = D.render_markdown(MODEL, D.load_tables(tables), D.provenance(MODEL, built["res"], pd.DataFrame(
+        columns=["stage", "seconds"])))
+    assert "does not hold under pi (sustained limit cycle)" in md and "Ledger verdict ([1](#ledger)): not reproduced" in md
+
+
+def test_ledger_stage_without_the_limit_cycles_is_one_line(built, tmp_path):
+    import shutil
+
+    tables = tmp_path / "tables"
+    shutil.copytree(built["out"] / "tables", tables)
+    (tables / "beyond_limit_cycles.csv").unlink()
+    r = subprocess.run([sys.executable, "-m", "study.report", "ledger", "--tables", str(tables), "--out", str(tables)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "beyond_limit_cycles.csv" in r.stderr
+
+
+def test_document_writes_only_its_declared_targets(built, tmp_path):
+    import shutil
+
+    from study.report.document import build_document
+
+    out = tmp_path / "report"
+    shutil.copytree(built["out"], out)
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    build_document(MODEL, built["res"], out / "tables", out / "figures", out)
+    after = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    written = {p.relative_to(out).as_posix() for p in after if before.get(p) != after[p]}
+    targets = {t.replace("$(OUT)/", "") for t in _make_rule("$(OUT)/report.md")[0]}
+    assert written == targets == {"report.md", "report.html", "tables/provenance.json"}
+
+
+def _make_rule(first_target: str) -> tuple[list[str], list[str], list[str]]:
+    """(targets, prerequisites, order-only prerequisites) of the Makefile rule whose targets start so."""
+    text = (Path(__file__).resolve().parents[1] / "Makefile").read_text().replace("\\\n", " ")
+    for line in text.splitlines():
+        if line.startswith(first_target + " ") or line.startswith(first_target + ":"):
+            head, _, deps = line.partition(":")
+            normal, _, order = deps.lstrip("&: ").partition("|")
+            return head.replace("&", "").split(), normal.split(), order.split()
+    raise AssertionError(first_target)
+
+
+def test_makefile_orders_tables_beyond_ledger_document():
+    assert _make_list("LEDGER_INPUTS") == ["paper_gains", *T.LEDGER_INPUTS]
+    assert "ledger" not in _make_list("TABLE_NAMES")
+    _, beyond, _ = _make_rule("$(BEYOND_TABLES)")
+    assert "$(OUT)/tables/best_known.csv" in beyond and "$(TABLES)" not in beyond and "$(LEDGER)" not in beyond
+    targets, deps, order = _make_rule("$(OUT)/report.md")
+    assert "$(LEDGER)" in deps and "$(BEYOND_TABLES)" in deps and "$(CAMPAIGNS)" in deps
+    assert "$(TIMES)" in order and "$(TIMES)" not in deps  # read for the provenance; appended to by every stage
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run(["make", "-n", "-C", str(root), "report", "OUT=/nonexistent/report",
+                        "RESULTS=/nonexistent/results", "WORKERS=1"], capture_output=True, text=True)
+    assert r.returncode == 0 and "Circular" not in r.stderr, r.stderr
+    stages = re.findall(r"-m study\.report (\S+)", r.stdout)
+    assert stages == ["paper-gains", "tables", "beyond", "ledger", "figures", "document"] or \
+        stages.index("tables") < stages.index("beyond") < stages.index("ledger") < stages.index("document")

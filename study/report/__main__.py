@@ -5,6 +5,7 @@
     figures     --model M --results results/report --tables report/tables --out report/figures
     beyond      --model M --results results/report --tables report/tables --figures report/figures --out report/tables
                 [--workers N]
+    ledger      --model M --tables report/tables --out report/tables
     document    --model M --results results/report --tables report/tables --figures report/figures --out report
 
 Errors end with one line on standard error, as in ``backlash-study``
@@ -46,6 +47,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--figures", required=True)
     s.add_argument("--out", required=True)
     s.add_argument("--workers", type=int, default=1)
+    s = sub.add_parser("ledger", help="the tables and beyond_limit_cycles.csv -> the claim ledger (ledger.csv)")
+    s.add_argument("--model", default=None)
+    s.add_argument("--tables", required=True)
+    s.add_argument("--out", required=True)
     for name, helptext in (("figures", "tables -> figures (PNG and SVG)"), ("document", "-> report.md, report.html")):
         s = sub.add_parser(name, help=helptext)
         s.add_argument("--model", default=None)
@@ -85,6 +90,10 @@ def _run(args) -> int:
             raise StudyError(f"--workers must be >= 1, got {args.workers}")
         build_beyond(model, Path(args.results), Path(args.tables), out, check_folder(args.figures),
                      FULL.replace(workers=args.workers))
+    elif args.stage == "ledger":
+        from .tables import build_ledger
+
+        build_ledger(model, Path(args.tables), out)
     elif args.stage == "document":
         from .document import build_document
 

@@ -73,7 +73,8 @@ def _reading_label(r) -> str:
     return f"{r['backlash_model']}, {r['play']}"
 
 
-def _load(tables: Path) -> dict[str, pd.DataFrame]:
+def load_tables(tables: Path) -> dict[str, pd.DataFrame]:
+    """Every table the document reads, by name (the beyond stage's as ``beyond_<name>``)."""
     names = ["ledger", "paper_gains", "consistency", "engine_check", "closest_reading", "ga_distribution",
              "ga_runs", "convergence", "gain_distance", "bounds", "readings", "baselines", "best_known", "margins"]
     out = {n: pd.read_csv(tables / f"{n}.csv") for n in names}
@@ -160,7 +161,7 @@ def summary_section(model: Model, t: dict, prov: dict) -> str:
     add = S.append
     add(f"The paper tunes a PI speed controller with a PD compensator for a two-mass drive with {model.backlash_deg:g} "
         f"degree of gear backlash, by a genetic algorithm that minimises ITAE under an overshoot limit of "
-        f"{overshoot_limit_pct(model):g} %, and reports gains (Table 3), ITAE {pub['itae']:g}, "
+        f"{T.paper_overshoot_limit_pct(model):g} %, and reports gains (Table 3), ITAE {pub['itae']:g}, "
         f"{pub['overshoot_pct']:g} % overshoot and a {pub['rise_time_s']:g} s rise time. We rebuilt the plant, "
         "the backlash (three models, switches located exactly), the actuator and four readings of the controller "
         "structure, and reran the GA over many seeds. Of the "
@@ -190,14 +191,28 @@ def ledger_section(model: Model, t: dict, prov: dict) -> str:
     Ld = t["ledger"].copy()
     Ld["evidence"] = [f"[{e.lstrip('#')}]({e})" for e in Ld["evidence"]]
     Ld["verdict"] = [f"**{v}**" for v in Ld["verdict"]]
+    R = T.RULES
     return _lines(
         '## 1. Claim ledger <a id="ledger"></a>\n',
         "Verdicts: *reproduced* (within the tolerance below), *not reproduced*, or *underspecified* (the paper "
         "does not say enough; the choice made and its effect are given). Tolerances against the paper's printed "
-        f"numbers: ITAE {100 * T.TOL_ITAE_REL:g} % relative, overshoot {T.TOL_OVERSHOOT_PP:g} percentage points, "
-        f"rise time {T.TOL_RISE_S:g} s. Table: [`tables/ledger.csv`](tables/ledger.csv).\n",
+        f"numbers: ITAE {100 * R['Table 3 ITAE'].threshold:g} % relative, overshoot "
+        f"{R['Fig. 4 overshoot'].threshold:g} percentage points, rise time {R['Fig. 4 rise time'].threshold:g} s. "
+        "Table: [`tables/ledger.csv`](tables/ledger.csv).\n",
         md_table(Ld, {"claim": ("claim", ""), "paper_value": ("paper", ""), "reproduced": ("reproduced", ""),
-                      "reading": ("reading", ""), "verdict": ("verdict", ""), "evidence": ("evidence", "")}) + "\n")
+                      "reading": ("reading", ""), "verdict": ("verdict", ""), "evidence": ("evidence", "")}) + "\n",
+        "How each verdict is decided (`study.report.tables.RULES`): *reproduced* when the measure passes the "
+        "threshold, *not reproduced* otherwise:\n",
+        md_table(_rules_text(T.ledger_rules_table()), {"claim": ("claim", ""), "when": ("reproduced when", ""),
+                                                       "why": ("why", "")}) + "\n")
+
+
+def _rules_text(rules: pd.DataFrame) -> pd.DataFrame:
+    """The ledger's rules with ``when``: the measure, the comparison and the threshold in words."""
+    out = rules.copy()
+    out["when"] = [m if op == "-" else f"{m} {op} {fmt(th, 'g')} {u}"
+                   for m, op, th, u in zip(out["measure"], out["op"], out["threshold"], out["unit"])]
+    return out
 
 
 def claims_section(model: Model, t: dict, prov: dict) -> str:
@@ -205,6 +220,7 @@ def claims_section(model: Model, t: dict, prov: dict) -> str:
     pub = published(model)
     P = model.plant
     g = model.published_gains
+    ga = model.ga
     return _lines(
         "## 2. The original claims\n",
         "The paper (*Motion Control of Mechanical Systems with Backlash*; text in `shared/paper/`) models a motor and "
@@ -214,7 +230,8 @@ def claims_section(model: Model, t: dict, prov: dict) -> str:
         f"{P.k:g} N m/rad and damping {P.b:g} N m s/rad, delay {1e3 * P.Td:g} ms, lag {1e3 * P.Tc:g} ms;",
         f"- backlash {model.backlash_deg:g} degree; the controller `C(s) = kp + ki/s` with the compensator "
         "`P(s) = kp1 + kd1 s`, their connection shown only in a block diagram that the text does not carry;",
-        f"- Table 2 (GA: population 40, mutation rate 0.2, selection rate 0.5, 100 generations, uniform mutation) "
+        f"- Table 2 (GA: population {ga['population']:g}, mutation rate {ga['mutation_rate']:g}, selection rate "
+        f"{ga['selection_rate']:g}, {ga['generations']:g} generations, uniform mutation) "
         f"and Table 3: kp {g[0]:g}, ki {g[1]:g}, kp1 {g[2]:g}, kd1 {g[3]:g}, ITAE {pub['itae']:g};",
         f"- Fig. 4: overshoot {pub['overshoot_pct']:g} %, rise time about {pub['rise_time_s']:g} s, \"stable\" with "
         "\"negligible oscillation\".\n")
@@ -295,7 +312,8 @@ def consistency_section(model: Model, t: dict) -> str:
     pub = published(model)
     pg = t["paper_gains"]
     cons = t["consistency"].set_index("case")
-    S = ['### 4.2 Can ITAE 0.0897, 8.5 % and 0.72 s hold together? <a id="consistency"></a>\n',
+    S = [f"### 4.2 Can ITAE {pub['itae']:g}, {pub['overshoot_pct']:g} % and {pub['rise_time_s']:g} s hold together? "
+         '<a id="consistency"></a>\n',
          f"Whatever the plant, a response whose 10-90 % rise takes {pub['rise_time_s']:g} s keeps an error of at "
          f"least 0.1 r0 until then, so its ITAE is at least {fmt(cons.loc['bound', 'itae'], '.4f')}. Reference shapes "
          "with the paper's rise time and overshoot ([`tables/consistency.csv`](tables/consistency.csv)):\n",
@@ -308,7 +326,8 @@ def consistency_section(model: Model, t: dict) -> str:
          f"even a straight ramp from 10 % at t = 0 has ITAE {fmt(cons.loc['ramp', 'itae'], '.4f')}."]
     pi_sim = pg[(pg.variant == "pi") & (pg.backlash_model == "physical") & (pg.play == "total")
                 & (pg.horizon_s == model.horizon)]
-    if float(cons.loc["second_order", "itae_vs_paper"]) > 1 + T.TOL_ITAE_REL and \
+    together = T.RULES["ITAE, overshoot and rise time together"]
+    if not together.passes(float(cons.loc["second_order", "itae_vs_paper"]) - 1) and \
             float(cons.loc["ramp", "itae_vs_paper"]) > 1:
         S.append("The three numbers can hold together only for a response that jumps most of the way at once and "
                  "then creeps, faster than a ramp at the start and slower than any smooth response later.")
@@ -338,8 +357,8 @@ def ga_section(model: Model, t: dict) -> str:
                        "itae_ci_high": ("95 % CI high", ".5f"), "itae_q25": ("Q1", ".5f"), "itae_q75": ("Q3", ".5f"),
                        "itae_min": ("min", ".5f"), "itae_max": ("max", ".5f"),
                        "overshoot_median": ("median overshoot %", ".2f"),
-                       "feasible_share": ("share overshoot < 20 %", ".2f"),
-                       "share_below_paper_itae": ("share below 0.0897", ".2f"),
+                       "feasible_share": (f"share overshoot < {T.paper_overshoot_limit_pct(model):g} %", ".2f"),
+                       "share_below_paper_itae": (f"share below {pub['itae']:g}", ".2f"),
                        "paper_gains_itae": ("Table 3 gains' ITAE", ".4f"),
                        "median_gap_pct": ("median above best known %", ".1f")}) + "\n"]
     verdict = t["ledger"].set_index("claim")["verdict"].get("Table 3 gains are the GA's optimum", "")
@@ -633,7 +652,8 @@ def _beyond_limit_cycles(model: Model, t: dict) -> str:
     c = _config(t)
     lcy = _with_labels(t["beyond_limit_cycles"])
     t3 = lcy[lcy["gains"] == B.TABLE3]
-    sustained = [r["variant"] for _, r in t3.iterrows() if r["simulated_sustained"]]
+    oscillating = T.oscillating_variants(t["beyond_limit_cycles"])
+    holds = t["ledger"].set_index("claim")["verdict"].get(T.LIMIT_CYCLE_CLAIM) == T.REPRODUCED
     S = ['### 5.2 Limit cycles <a id="limit-cycles"></a>\n',
          "*Will the backlash make the loop oscillate forever?* The describing function is the dual-input (biased) one "
          "of the dead zone on the twist `theta_d` across the play: at a steady speed the shaft carries the load's "
@@ -657,9 +677,12 @@ def _beyond_limit_cycles(model: Model, t: dict) -> str:
              f"{r['variant']}: {_cycle_text(r)}" for _, r in t3.iterrows()) + ". "
          + ("The paper's \"negligible oscillation, which indicates system stability\" holds in this sense: no limit "
             "cycle persists under any of these variants, the oscillation dies out (though the contact loop rings, "
-            "[5.1](#beyond-margins))." if not sustained else
-            "The paper's \"negligible oscillation\" does not hold under " + ", ".join(sustained)
-            + ": the backlash keeps the loop in a permanent limit cycle.") + "\n",
+            "[5.1](#beyond-margins))." if not oscillating else
+            "The paper's \"negligible oscillation\" does not hold under " + ", ".join(
+                f"{v} ({how})" for v, how in oscillating.items())
+            + (": the backlash keeps the loop in a permanent limit cycle." if "sustained limit cycle" in oscillating.values()
+               else "."))
+         + f" Ledger verdict ([1](#ledger)): {'reproduced' if holds else 'not reproduced'}.\n",
          _map_text(model, t),
          "Where the describing function fails: (1) it assumes a near-sinusoidal twist about a slowly varying bias, "
          "and a one-sided rattle is clipped at the edge for part of its period (the amplitude errors above); "
@@ -901,7 +924,7 @@ def render_html(markdown_text: str, out_dir: Path) -> str:
 def build_document(model: Model, results: Path, tables: Path, figures: Path, out: Path) -> tuple[Path, Path]:
     """Write ``out/report.md`` and ``out/report.html`` (and ``tables/provenance.json``)."""
     results, tables, out = Path(results), Path(tables), Path(out)
-    t = _load(tables)
+    t = load_tables(tables)
     timings = latest_per_stage(results / "timings.tsv")
     prov = provenance(model, results, timings)
     atomic_write_text(tables / "provenance.json", json.dumps(prov, indent=1, default=str))
@@ -909,6 +932,4 @@ def build_document(model: Model, results: Path, tables: Path, figures: Path, out
     md_path, html_path = out / "report.md", out / "report.html"
     atomic_write_text(md_path, md)
     atomic_write_text(html_path, render_html(md, out))
-    for p in [md_path, html_path, *tables.glob("*.csv"), tables / "provenance.json"]:
-        p.chmod(0o644)  # atomic writes start private; the report is for reading
     return md_path, html_path

@@ -122,7 +122,7 @@ def fig_convergence(conv: pd.DataFrame, pub_itae: float, best: pd.DataFrame):
                 c = COLORS.get(ga, "k")
                 ax.fill_between(g["generation"], g["best_q25"], g["best_q75"], color=c, alpha=0.25, lw=0)
                 ax.plot(g["generation"], g["best_median"], color=c, label=f"{ga}: median, IQR band")
-            ax.axhline(pub_itae, color=COLORS["paper"], ls="--", lw=0.9, label="paper's ITAE 0.0897")
+            ax.axhline(pub_itae, color=COLORS["paper"], ls="--", lw=0.9, label=f"paper's ITAE {pub_itae:g}")
             if v in bk.index:
                 ax.axhline(bk[v], color="k", ls=":", lw=0.9, label="best known")
             ax.set_yscale("log")
@@ -179,7 +179,7 @@ def fig_gain_pairs(ga_runs: pd.DataFrame, model: Model):
     variants = [v for v in VARIANT_ORDER if v in set(ga_runs["variant"])]
     markers = {"haupt": "o", "matlab": "x"}
     with plt.rc_context(STYLE):
-        fig, axs = plt.subplots(4, 4, figsize=(8.5, 8.5), constrained_layout=True)
+        fig, axs = plt.subplots(4, 4, figsize=(8.4, 8.4), constrained_layout=True)
         for i, gy in enumerate(GENES):
             for j, gx in enumerate(GENES):
                 ax = axs[i, j]

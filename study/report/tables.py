@@ -24,8 +24,10 @@ margins            the contact loop's gain, phase and delay margins, Table 3 and
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +37,7 @@ from scipy import stats
 from .. import linear
 from ..model_spec import Model
 from ..plant import VARIANTS
+from .beyond import TABLE3
 from .paper_gains import published
 
 CAMPAIGNS = {
@@ -51,11 +54,6 @@ ACTIVE_GENES = {"pi": ("kp", "ki"), "parallel": GENES, "feedback": GENES, "serie
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 20261214
 
-# verdict tolerances against the paper's printed numbers (documented in the report)
-TOL_ITAE_REL = 0.01  # ITAE printed to 3 digits; 1 % leaves room for the paper's solver
-TOL_OVERSHOOT_PP = 0.5  # 8.5 % read off a figure
-TOL_RISE_S = 0.05  # "approximately 0.72 seconds"
-NEGLIGIBLE_PM_DEG = 30.0  # a contact loop with less phase margin than this rings
 
 
 def load_campaign(results: Path, name: str) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
@@ -109,8 +107,8 @@ def ga_distribution_table(ga_runs: pd.DataFrame, paper: pd.DataFrame, best: pd.D
     Columns: ``campaign, variant, ga, runs``; ``itae_median, itae_ci_low,
     itae_ci_high`` (bootstrap 95 % CI of the median), ``itae_q25, itae_q75,
     itae_min, itae_max``; ``overshoot_median, overshoot_q25, overshoot_q75``
-    (%); ``feasible_share`` (stable and overshoot < 20 %); ``kp, ki, kp1, kd1``
-    (medians); ``share_below_paper_itae`` (runs with ITAE < 0.0897);
+    (%); ``feasible_share`` (stable and overshoot below the limit); ``kp, ki, kp1, kd1``
+    (medians); ``share_below_paper_itae`` (runs below the paper's ITAE);
     ``paper_gains_itae`` (Table 3's gains, physical, 1 deg total, 5 s);
     ``share_below_paper_gains`` (runs better than that);
     ``best_known_itae`` and ``median_gap_pct`` (median above best-known, %);
@@ -297,16 +295,148 @@ def closest_reading_table(paper: pd.DataFrame) -> pd.DataFrame:
 
 # -- the claim ledger -------------------------------------------------------------------------------------------
 
+REPRODUCED, NOT_REPRODUCED, UNDERSPECIFIED = "reproduced", "not reproduced", "underspecified"
+_COMPARE = {"<=": lambda x, y: x <= y, ">=": lambda x, y: x >= y, "<": lambda x, y: x < y, ">": lambda x, y: x > y}
+
+
+@dataclass(frozen=True)
+class VerdictRule:
+    """How the ledger judges one claim: *reproduced* when ``measure op threshold`` holds, else *not reproduced*.
+
+    Attributes
+    ----------
+    measure : str
+        What is compared with the threshold, in words (the report prints it).
+    op : str
+        ``<=``, ``>=``, ``<`` or ``>``. A missing measure (NaN) never passes.
+    threshold : float
+        The threshold, in ``unit``.
+    unit : str
+        The unit of the measure and the threshold.
+    why : str
+        Why this threshold.
+    """
+
+    measure: str
+    op: str
+    threshold: float
+    unit: str
+    why: str
+
+    def __post_init__(self):
+        if self.op not in _COMPARE:
+            raise ValueError(f"VerdictRule.op must be one of {', '.join(_COMPARE)}, got {self.op!r}")
+
+    def passes(self, value: float) -> bool:
+        """Whether ``value`` (the measure) meets the rule."""
+        return bool(_COMPARE[self.op](float(value), self.threshold))
+
+    def verdict(self, value: float) -> str:
+        """``reproduced`` or ``not reproduced`` for the measured ``value``."""
+        return REPRODUCED if self.passes(value) else NOT_REPRODUCED
+
+    def replace(self, **changes) -> VerdictRule:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+
+# The claims whose verdict is *underspecified* whatever the numbers: the paper does not say enough to test them;
+# the ledger gives the choice made and its effect.
+UNDERSPECIFIED_CLAIMS = ("Table 1 plant", "Backlash size", "Table 2 GA")
+
+LIMIT_CYCLE_CLAIM = "Fig. 4 negligible oscillation: no limit cycle"
+# The verdict rules of the other claims, by the ledger's ``claim``.
+RULES = {
+    "Table 3 gains are the GA's optimum": VerdictRule(
+        "share of GA runs ending above the ITAE of Table 3's gains, in the variant and GA reading where fewest do",
+        ">=", 0.5, "share of runs", "a typical (median) run of every variant and reading ends no better than Table 3"),
+    "Table 3 ITAE": VerdictRule(
+        "relative error of the closest stable reading of Table 3's gains against the paper's ITAE", "<=", 0.01,
+        "relative", "the ITAE is printed to 3 digits; 1 % leaves room for the paper's solver"),
+    "Fig. 4 overshoot": VerdictRule(
+        "error of the closest stable reading against the paper's overshoot", "<=", 0.5, "percentage points",
+        "the overshoot is read off a figure"),
+    "Fig. 4 rise time": VerdictRule(
+        "error of the closest stable reading against the paper's rise time", "<=", 0.05, "s",
+        "the paper says 'approximately'"),
+    "ITAE, overshoot and rise time together": VerdictRule(
+        "ITAE of a second-order response with the paper's overshoot and rise time, relative to the paper's ITAE, "
+        "minus 1", "<=", 0.01, "relative", "the ITAE tolerance: the three numbers fit when that response has them all"),
+    "Fig. 4 stable": VerdictRule(
+        "variants whose Table 3 response is stable under every backlash reading", ">=", 1, "variants",
+        "the paper's variant is unknown: one stable reading of the block diagram suffices"),
+    "Fig. 4 negligible oscillation": VerdictRule(
+        "smallest phase margin of the contact loop over the linearly stable variants (Table 3's gains, Pade(5))",
+        ">=", 30.0, "deg", "a contact loop with less phase margin than this rings"),
+    LIMIT_CYCLE_CLAIM: VerdictRule(
+        "variants of the beyond stage whose Table 3 step response ends in a sustained limit cycle or diverges "
+        "(long exact simulation, beyond_limit_cycles.csv)", "<=", 0, "variants",
+        "an oscillation that the backlash sustains forever is not negligible, whatever the linear margins"),
+    "Design spec: overshoot limit": VerdictRule(
+        "lowest share of feasible GA runs over the variants and readings (0 when no stable reading of Table 3's "
+        "gains meets the limit)", ">", 0.5, "share of runs", "most runs of every variant and reading meet the limit"),
+}
+
+
+def ledger_rules_table(rules: dict[str, VerdictRule] = RULES) -> pd.DataFrame:
+    """The verdict rules as a table: ``claim, measure, op, threshold, unit, why`` (the underspecified claims
+    with ``op`` ``-``)."""
+    rows = [{"claim": c, "measure": "the paper does not say enough to test it", "op": "-", "threshold": math.nan,
+             "unit": "-", "why": "the choice made and its effect are given"} for c in UNDERSPECIFIED_CLAIMS]
+    rows += [{"claim": c, **dataclasses.asdict(r)} for c, r in rules.items()]
+    return pd.DataFrame(rows)
+
+
+def paper_overshoot_limit_pct(model: Model) -> float:
+    """The paper's overshoot limit (%), design specification I (``[published]``)."""
+    return float(model.published["overshoot_limit_pct"])
+
+
+def oscillating_variants(limit_cycles: pd.DataFrame) -> dict[str, str]:
+    """The variants whose Table 3 step response does not settle in ``beyond_limit_cycles.csv``:
+    ``{variant: "sustained limit cycle" or "diverges"}``, in the table's order."""
+    t3 = limit_cycles[limit_cycles["gains"] == TABLE3]
+    return {r.variant: "sustained limit cycle" if bool(r.simulated_sustained) else "diverges"
+            for r in t3.itertuples() if bool(r.simulated_sustained) or bool(r.diverged)}
+
+
+def _limit_cycle_row(model: Model, limit_cycles: pd.DataFrame, rule: VerdictRule) -> dict:
+    """The ledger's limit-cycle row: Table 3's gains under each variant of the beyond stage."""
+    t3 = limit_cycles[limit_cycles["gains"] == TABLE3]
+    if not len(t3):
+        return {"reproduced": "no Table 3 row in beyond_limit_cycles.csv", "reading": "-", "verdict": NOT_REPRODUCED}
+    parts = []
+    for r in t3.itertuples():
+        if bool(r.simulated_sustained):
+            sim = f"sustained, {r.simulated_amplitude_rad:.3g} rad at {r.simulated_frequency_rad_s:.1f} rad/s"
+        else:
+            sim = "diverges" if bool(r.diverged) else "no sustained cycle"
+        pred = (f"{int(r.n_predicted_stable)} stable cycle predicted" if r.n_predicted_stable else "none predicted")
+        parts.append(f"{r.variant}: {sim} ({pred})")
+    window = f"{t3['window_start_s'].min():g}-{t3['window_end_s'].max():g} s"
+    return {"reproduced": "; ".join(parts),
+            "reading": f"Table 3 gains, {model.backlash_model} {model.backlash_deg:g} deg; exact simulation of the "
+                       f"step, measured on {window}; dual-input describing function",
+            "verdict": rule.verdict(len(oscillating_variants(limit_cycles)))}
+
+
 def _reading(r) -> str:
     if r["backlash_model"] == "none":
         return f"{r['variant']}, no backlash, {r['horizon_s']:g} s"
-    return f"{r['variant']}, {r['backlash_model']}, 1 deg {r['play']} play, {r['horizon_s']:g} s"
+    return f"{r['variant']}, {r['backlash_model']}, {r['backlash_deg']:g} deg {r['play']} play, {r['horizon_s']:g} s"
 
 
 def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, dist: pd.DataFrame,
                  bounds: pd.DataFrame, readings: pd.DataFrame, best: pd.DataFrame,
-                 margins: pd.DataFrame) -> pd.DataFrame:
+                 margins: pd.DataFrame, limit_cycles: pd.DataFrame,
+                 rules: dict[str, VerdictRule] = RULES) -> pd.DataFrame:
     """The claim ledger: one row per claim of SPEC section 1.
+
+    ``limit_cycles`` is the beyond stage's ``beyond_limit_cycles.csv`` (Table 3's gains at the model's
+    backlash, predicted and simulated). Every verdict is a rule of ``rules`` (:data:`RULES`) applied to a
+    measure of the tables, or
+    *underspecified* for :data:`UNDERSPECIFIED_CLAIMS`; the paper's values are the model's ``[published]``
+    and ``[ga]`` (Table 2).
 
     Columns: ``claim``, ``paper_value``, ``reproduced`` (the value or range
     found), ``reading`` (the reading it was found under), ``verdict``
@@ -314,6 +444,7 @@ def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, d
     ``evidence`` (the anchor of the report's section).
     """
     pub = published(model)
+    limit = paper_overshoot_limit_pct(model)
     stable = paper[paper["stable"]]
     at_T = stable[stable["horizon_s"] == model.horizon]
     rows = []
@@ -328,7 +459,7 @@ def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, d
         f"Td {P.Td * 1e3:g} ms, Tc {P.Tc * 1e3:g} ms",
         f"used as given; Table 3 gains (pi, {model.horizon:g} s): ITAE {pi_T['itae'].min():.4f} to "
         f"{pi_T['itae'].max():.4f} over the 5 backlash readings",
-        "SPEC sections 2-4", "underspecified", "#paper-gains")
+        "SPEC sections 2-4", UNDERSPECIFIED, "#paper-gains")
     phys = at_T[(at_T.backlash_model == "physical")].set_index(["variant", "play"])
     pv = "pi" if ("pi", "total") in phys.index else at_T["variant"].iloc[0]
     a, b = float(phys.loc[(pv, "total"), "itae"]), float(phys.loc[(pv, "half"), "itae"])
@@ -336,9 +467,9 @@ def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, d
     ga_txt = ("; GA median under deadzone / half-play: " + ", ".join(
         f"{r.backlash_model} {r.play} {round(r.median_change_pct, 1) + 0.0:+.1f} %" for r in rd.itertuples())
         if len(rd) else "")
-    add("Backlash 1 degree", "1 deg, gear at the motor, ratio 1",
+    add("Backlash size", f"{model.backlash_deg:g} deg, gear at the motor, ratio 1",
         f"Table 3 gains: ITAE {a:.4f} (total play) vs {b:.4f} (half-play), {100 * (b / a - 1):+.1f} %{ga_txt}",
-        f"{pv}, {model.horizon:g} s; against physical, total play", "underspecified", "#readings")
+        f"{pv}, {model.horizon:g} s; against physical, total play", UNDERSPECIFIED, "#readings")
     hp = dist[(dist.campaign == "ga-haupt") & (dist.variant == "pi")]
     mp = dist[(dist.campaign == "ga-matlab") & (dist.variant == "pi")]
     bt = bounds[(bounds.variant == "pi") & (bounds.bounds != "default")]
@@ -348,14 +479,17 @@ def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, d
         gtxt = f"median ITAE (pi) {h:.4f} (Haupt) vs {m:.4f} (MATLAB), {100 * (m / h - 1):+.0f} %; bounds: {rng_b}"
     else:
         gtxt = "GA campaigns missing"
-    add("Table 2 GA", "population 40, mutation 0.2, selection 0.5, 100 generations, uniform mutation",
-        gtxt, "selection, crossover, bounds, initial population: project choices", "underspecified",
+    ga = model.ga
+    add("Table 2 GA", f"population {ga['population']:g}, mutation {ga['mutation_rate']:g}, selection "
+        f"{ga['selection_rate']:g}, {ga['generations']:g} generations, uniform mutation",
+        gtxt, "selection, crossover, bounds, initial population: project choices", UNDERSPECIFIED,
         "#ga-distribution")
     # Table 3's gains as the GA's result: does a typical (median) run of some variant and reading end no
     # better than Table 3's gains do under the same reading?
     ga_all = dist[dist.campaign.isin(["ga-haupt", "ga-matlab"])]
     ga_ok = ga_all[np.isfinite(ga_all["share_below_paper_gains"])]
     best_share = ga_ok.loc[ga_ok["share_below_paper_gains"].idxmin()] if len(ga_ok) else None
+    claim = "Table 3 gains are the GA's optimum"
     if best_share is not None:
         worse = 1 - float(best_share["share_below_paper_gains"])
         lead = ("no GA run of any variant or reading ends above the ITAE of Table 3's gains" if worse == 0 else
@@ -364,59 +498,90 @@ def ledger_table(model: Model, paper: pd.DataFrame, consistency: pd.DataFrame, d
         txt = (f"{lead}; median gain distance "
                f"{ga_all['median_gain_distance_log10'].min():.2f} to {ga_all['median_gain_distance_log10'].max():.2f}"
                " decades")
-        verdict = "reproduced" if worse >= 0.5 else "not reproduced"
+        verdict = rules[claim].verdict(worse)
     else:
-        txt, verdict = "GA campaigns missing", "not reproduced"
-    add("Table 3 gains are the GA's optimum", "kp 48.1875, ki 96.7149, kp1 5.9591, kd1 0.5060", txt,
+        txt, verdict = "GA campaigns missing", NOT_REPRODUCED
+    add(claim, ", ".join(f"{k} {v:.4f}" for k, v in zip(GENES, model.published_gains)), txt,
         "every variant, both GA readings, physical 1 deg total, 5 s", verdict, "#gains")
     # the three numbers of Table 3 and Fig. 4: the closest reading of each
-    for key, label, tol, fmt, unit, anchor in (
-            ("itae", "Table 3 ITAE", TOL_ITAE_REL, "{:.4f}", "", "#paper-gains"),
-            ("overshoot_pct", "Fig. 4 overshoot", TOL_OVERSHOOT_PP, "{:.2f}", " %", "#paper-gains"),
-            ("rise_time_s", "Fig. 4 rise time", TOL_RISE_S, "{:.3f}", " s", "#paper-gains")):
+    for key, label, fmt, unit, anchor in (
+            ("itae", "Table 3 ITAE", "{:.4f}", "", "#paper-gains"),
+            ("overshoot_pct", "Fig. 4 overshoot", "{:.2f}", " %", "#paper-gains"),
+            ("rise_time_s", "Fig. 4 rise time", "{:.3f}", " s", "#paper-gains")):
         err = (stable[key] / pub[key] - 1) if key == "itae" else (stable[key] - pub[key])
         i = err.abs().idxmin()
         r = stable.loc[i]
-        ok = abs(err.loc[i]) <= tol
         rng = f"{fmt.format(stable[key].min())} to {fmt.format(stable[key].max())}{unit}"
         add(label, fmt.format(pub[key]) + unit,
             f"closest {fmt.format(r[key])}{unit} (all stable readings: {rng})", _reading(r),
-            "reproduced" if ok else "not reproduced", anchor)
+            rules[label].verdict(abs(err.loc[i])), anchor)
     c = consistency.set_index("case")
-    add("ITAE, overshoot and rise time together", f"{pub['itae']:g}, {pub['overshoot_pct']:g} %, "
-        f"{pub['rise_time_s']:g} s",
+    claim = "ITAE, overshoot and rise time together"
+    add(claim, f"{pub['itae']:g}, {pub['overshoot_pct']:g} %, {pub['rise_time_s']:g} s",
         f"a second-order response with {pub['overshoot_pct']:g} % and {pub['rise_time_s']:g} s has ITAE "
         f"{c.loc['second_order', 'itae']:.3f}; with ITAE {pub['itae']:g} it rises in "
         f"{c.loc['second_order_at_paper_itae', 'rise_time_s']:.3f} s; any shape: ITAE >= "
         f"{c.loc['bound', 'itae']:.4f}", "reference shapes, no plant",
-        "not reproduced" if c.loc["second_order", "itae_vs_paper"] > 1 + TOL_ITAE_REL else "reproduced",
-        "#consistency")
+        rules[claim].verdict(c.loc["second_order", "itae_vs_paper"] - 1), "#consistency")
     vs = paper[(paper.horizon_s == model.horizon)].groupby("variant")["stable"].all()
     stab = ", ".join(f"{v} {'stable' if s else 'unstable'}" for v, s in vs.items())
     add("Fig. 4 stable", "stable", stab, "Table 3 gains, every backlash reading",
-        "reproduced" if vs.any() else "not reproduced", "#margins")
+        rules["Fig. 4 stable"].verdict(int(vs.sum())), "#margins")
     m3 = margins[(margins.gains_source == "table3") & margins["stable_linear"]]
     if len(m3):
+        rule = rules["Fig. 4 negligible oscillation"]
         pm = ", ".join(f"{r.variant} {r.phase_margin_deg:.1f} deg" for r in m3.itertuples())
-        ok = bool((m3["phase_margin_deg"] >= NEGLIGIBLE_PM_DEG).all())
         add("Fig. 4 negligible oscillation", "negligible oscillation", f"phase margin {pm}",
-            f"contact loop, Pade(5); ringing if below {NEGLIGIBLE_PM_DEG:g} deg",
-            "reproduced" if ok else "not reproduced", "#margins")
-    feas = at_T[at_T["overshoot_pct"] < model.published.get("overshoot_limit_pct", 20.0)]
+            f"contact loop, Pade(5); ringing if below {rule.threshold:g} deg",
+            rule.verdict(m3["phase_margin_deg"].min(skipna=False)), "#margins")
+    lc = _limit_cycle_row(model, limit_cycles, rules[LIMIT_CYCLE_CLAIM])
+    add(LIMIT_CYCLE_CLAIM, "negligible oscillation, which indicates system stability", lc["reproduced"],
+        lc["reading"], lc["verdict"], "#limit-cycles")
+    feas = at_T[at_T["overshoot_pct"] < limit]
     ga_feas = ga_all["feasible_share"].min() if len(ga_all) else math.nan
-    add("Design spec: overshoot < 20 %", "overshoot < 20 %",
+    add("Design spec: overshoot limit", f"overshoot < {limit:g} %",
         f"Table 3 gains: {len(feas)} of {len(at_T)} stable readings; GA runs feasible: at least "
         f"{100 * ga_feas:.0f} % per variant and reading", f"{model.horizon:g} s",
-        "reproduced" if len(feas) and ga_feas > 0.5 else "not reproduced", "#ga-distribution")
+        rules["Design spec: overshoot limit"].verdict(ga_feas if len(feas) else 0.0), "#ga-distribution")
     return pd.DataFrame(rows)
 
 
-def build_tables(model: Model, results: Path, tables: Path) -> dict[str, pd.DataFrame]:
-    """Read the campaigns and the paper-gains tables; write every table of the report as CSV."""
-    results, tables = Path(results), Path(tables)
-    paper = pd.read_csv(tables / "paper_gains.csv", keep_default_na=False, na_values=[""])
+def read_paper_gains(tables: Path) -> pd.DataFrame:
+    """``paper_gains.csv`` of the paper-gains stage (``stable`` as bool, the ``-`` play of ``none`` kept)."""
+    paper = pd.read_csv(Path(tables) / "paper_gains.csv", keep_default_na=False, na_values=[""])
     paper["stable"] = paper["stable"].astype(bool)
-    consistency = pd.read_csv(tables / "consistency.csv")
+    return paper
+
+
+# the tables the ledger judges, besides paper_gains.csv (the beyond stage's limit cycles last)
+LEDGER_INPUTS = ("consistency", "ga_distribution", "bounds", "readings", "best_known", "margins",
+                 "beyond_limit_cycles")
+
+
+def build_ledger(model: Model, tables: Path, out: Path | None = None) -> pd.DataFrame:
+    """The ledger stage: read the tables it judges (``paper_gains`` and :data:`LEDGER_INPUTS`, from the
+    tables, paper-gains and beyond stages) and write ``out/ledger.csv`` (``out`` defaults to ``tables``)."""
+    tables = Path(tables)
+    t = {n: pd.read_csv(tables / f"{n}.csv") for n in LEDGER_INPUTS}
+    ledger = ledger_table(model, read_paper_gains(tables), t["consistency"], t["ga_distribution"], t["bounds"],
+                          t["readings"], t["best_known"], t["margins"], t["beyond_limit_cycles"])
+    _write(Path(out) if out is not None else tables, {"ledger": ledger})
+    return ledger
+
+
+def _write(tables: Path, out: dict[str, pd.DataFrame]) -> None:
+    from ..atomic import atomic_write
+
+    tables.mkdir(parents=True, exist_ok=True)
+    for name, df in out.items():
+        atomic_write(tables / f"{name}.csv", lambda tmp, df=df: df.to_csv(tmp, index=False))
+
+
+def build_tables(model: Model, results: Path, tables: Path) -> dict[str, pd.DataFrame]:
+    """Read the campaigns and the paper-gains tables; write every table of the report but the ledger as CSV
+    (the ledger is :func:`build_ledger`'s, after the beyond stage)."""
+    results, tables = Path(results), Path(tables)
+    paper = read_paper_gains(tables)
     camp = {name: load_campaign(results, name) for name in CAMPAIGNS}
     ga = pd.concat([camp["ga-haupt"][0], camp["ga-matlab"][0]], ignore_index=True)
     hist = pd.concat([camp["ga-haupt"][1], camp["ga-matlab"][1]], ignore_index=True)
@@ -436,11 +601,5 @@ def build_tables(model: Model, results: Path, tables: Path) -> dict[str, pd.Data
         "margins": margins_table(model, best),
     }
     out["gain_distance"] = gain_distance_table(out["ga_runs"])
-    out["ledger"] = ledger_table(model, paper, consistency, out["ga_distribution"], out["bounds"],
-                                 out["readings"], best, out["margins"])
-    tables.mkdir(parents=True, exist_ok=True)
-    from ..atomic import atomic_write
-
-    for name, df in out.items():
-        atomic_write(tables / f"{name}.csv", lambda tmp, df=df: df.to_csv(tmp, index=False))
+    _write(tables, out)
     return out
