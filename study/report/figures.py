@@ -19,7 +19,7 @@ from .. import linear
 from ..model_spec import Model
 from ..plotting import play_intervals
 from ..simulation import simulate
-from .paper_gains import _zeta, published, second_order_step
+from .paper_gains import published, second_order_step, zeta_of_overshoot
 
 GENES = ("kp", "ki", "kp1", "kd1")
 GENE_LABELS = {"kp": r"$k_p$ (N m s/rad)", "ki": r"$k_i$ (N m/rad)", "kp1": r"$k_{p1}$ (by variant)",
@@ -292,7 +292,7 @@ def fig_nyquist(model: Model, margins: pd.DataFrame):
 def fig_consistency(model: Model, consistency: pd.DataFrame, variant: str = "pi"):
     """The paper's three numbers against reference step responses and the simulated Table 3 response."""
     pub = published(model)
-    z = _zeta(pub["overshoot_pct"])
+    z = zeta_of_overshoot(pub["overshoot_pct"])
     c = consistency.set_index("case")
     t = np.linspace(0, model.horizon, 5001)
     with plt.rc_context(STYLE):

@@ -7,9 +7,10 @@ Two tables, both pure functions of the model file:
     horizon, with all SPEC section 7 metrics and the distance to the paper's
     ITAE, overshoot and rise time.
 :func:`consistency_table`
-    The ITAE that a response with the paper's overshoot (8.5 %) and rise time
-    (0.72 s) must have, for reference shapes and as a bound over all shapes:
-    can ITAE 0.0897, 8.5 % and 0.72 s hold together at all?
+    The ITAE that a response with the paper's overshoot and rise time (the
+    model's ``[published]``) must have, for reference shapes and as a bound
+    over all shapes: can the paper's ITAE, overshoot and rise time hold
+    together at all?
 
 Columns of the paper-gains table
 --------------------------------
@@ -22,10 +23,11 @@ time_to_r0_s
     First time ``wl`` reaches ``r0`` (a 0-100 % rise time, another reading of
     "rise time"); from the 1 ms output grid, linearly interpolated.
 itae_rel_err, overshoot_err_pp, rise_err_s
-    Against the paper: ``itae/0.0897 - 1``, ``overshoot - 8.5`` (percentage
-    points) and ``rise_time - 0.72`` (s).
+    Against the paper's ``[published]`` values: ``itae / itae_paper - 1``,
+    ``overshoot - overshoot_paper`` (percentage points) and
+    ``rise_time - rise_time_paper`` (s).
 distance
-    ``sqrt(itae_rel_err^2 + (overshoot_err_pp/8.5)^2 + (rise_err_s/0.72)^2)``:
+    ``sqrt(itae_rel_err^2 + (overshoot_err_pp / overshoot_paper)^2 + (rise_err_s / rise_time_paper)^2)``:
     0 would be the paper's three numbers at once; NaN if unstable.
 """
 
@@ -109,7 +111,7 @@ def paper_gains_table(model: Model, gains=None, variants=VARIANTS, readings=BACK
 
 # -- can the paper's three numbers hold together? ---------------------------------------------------------------
 
-def _zeta(overshoot_pct: float) -> float:
+def zeta_of_overshoot(overshoot_pct: float) -> float:
     """Damping ratio of the second-order prototype with this overshoot."""
     L = math.log(overshoot_pct / 100.0)
     return -L / math.sqrt(math.pi ** 2 + L ** 2)
@@ -140,7 +142,7 @@ def consistency_table(model: Model) -> pd.DataFrame:
     """The ITAE implied by the paper's overshoot and rise time, for reference shapes and as a bound.
 
     Columns: ``case``, ``shape``, ``overshoot_pct``, ``rise_time_s``, ``itae``
-    (over the model's horizon), ``itae_vs_paper`` (``itae / 0.0897``),
+    (over the model's horizon), ``itae_vs_paper`` (``itae`` over the paper's),
     ``note``, and the shape's parameters ``zeta``, ``wn_rad_s``, ``tau_s``
     (NaN where they do not apply). The rows:
 
@@ -168,7 +170,7 @@ def consistency_table(model: Model) -> pd.DataFrame:
     m = first_order(tau, T)
     rows.append({"case": "first_order", "shape": f"first-order lag, tau = {tau:.4f} s", "overshoot_pct": 0.0,
                  "rise_time_s": m["rise_time_s"], "itae": m["itae"], "note": "no overshoot", "tau_s": tau})
-    z = _zeta(os_)
+    z = zeta_of_overshoot(os_)
     tr1 = second_order(z, 1.0, 40.0)["rise_time_s"]  # rise time at wn = 1 rad/s
     wn = tr1 / tr
     m = second_order(z, wn, T)
@@ -179,7 +181,7 @@ def consistency_table(model: Model) -> pd.DataFrame:
     m = second_order(z, wn_p, T)
     rows.append({"case": "second_order_at_paper_itae", "shape": f"second order, zeta = {z:.4f}, "
                  f"wn = {wn_p:.4f} rad/s", "overshoot_pct": m["overshoot_pct"], "rise_time_s": m["rise_time_s"],
-                 "itae": m["itae"], "note": "the rise time that the paper's ITAE implies at 8.5 %", "zeta": z,
+                 "itae": m["itae"], "note": "the rise time that the paper's ITAE implies at its overshoot", "zeta": z,
                  "wn_rad_s": wn_p})
     df = pd.DataFrame(rows)
     df["itae_vs_paper"] = df["itae"] / pub["itae"]
