@@ -139,7 +139,7 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
     """Add one Hermite piece of ``wl`` on [t0, t1] (slopes ``dy0, dy1`` in rad/s^2) to ``acc``.
 
     Inlined into the engines' step loops for the common quiet piece; the rest
-    goes to :func:`_accumulate_split`.
+    goes to :func:`add_split`.
     """
     H = t1 - t0
     if H <= 0.0:
@@ -147,8 +147,18 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
     m0 = H * dy0
     m1 = H * dy1
     if not is_quiet(y0, y1, m0, m1, r0):
-        _accumulate_split(acc, t0, H, y0, y1, m0, m1, r0)
+        add_split(acc, t0, H, y0, y1, m0, m1, r0)
         return
+    add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0)
+
+
+@jit_inline
+def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0):
+    """A quiet piece (:func:`is_quiet`, ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``) into ``acc``.
+
+    Call-free, so that an engine's step loop can hold it without a call on its
+    common path (see :func:`study.kernel.quiet_steps`).
+    """
     if y1 > acc[I_WMAX]:
         acc[I_WMAX] = y1
         acc[I_TPEAK] = t1
@@ -164,8 +174,8 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
 
 
 @jit
-def _accumulate_split(acc, t0, H, y0, y1, m0, m1, r0):
-    """A piece with a critical point or a level inside: split it into monotone parts."""
+def add_split(acc, t0, H, y0, y1, m0, m1, r0):
+    """A piece that is not quiet (``H > 0``, scaled slopes ``m0, m1``): split it into monotone parts."""
     r1, r2 = _critical_points(y0, y1, m0, m1)
     if r1 >= 1.0:
         _piece(acc, t0, H, 0.0, 1.0, y0, y1, m0, m1, r0)

@@ -134,7 +134,14 @@ class ExactEngine:
         acc = np.zeros((n, N_ACC))
         flags = np.zeros(n, np.int64)
         nsw = np.zeros(n, np.int64)
-        kernel.run_population(M, S, _rows(scenario, p, D, G), acc, flags, nsw)
+        Rw = _rows(scenario, p, D, G)
+        lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
+        rec = _record(0, 0)
+        # one compiled call per gain set (about 10 us of dispatch): a compiled loop over them would hold its own
+        # copy of the kernel, which LLVM optimises apart from the one of a single gain set (measured: integrals
+        # 1e-16 apart, and only when loaded from numba's cache); this way a gain set gets the same bits alone
+        for i in range(n):
+            flags[i], nsw[i], _ = kernel.run_lane(M, S, Rw, i, lane, acc[i], rec)
         return acc, flags, nsw
 
     @staticmethod

@@ -41,7 +41,21 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .accumulator import CHATTER, DIVERGED, I_EEND, I_TDIV, I_TPEAK, I_WMAX, TRUNCATED, acc_init, accumulate, herm, mark_load_step
+from .accumulator import (
+    CHATTER,
+    DIVERGED,
+    I_EEND,
+    I_TDIV,
+    I_TPEAK,
+    I_WMAX,
+    TRUNCATED,
+    acc_init,
+    accumulate,
+    add_quiet,
+    herm,
+    is_quiet,
+    mark_load_step,
+)
 
 # reassociation lets LLVM overlap the short dot products (deterministic for one build: a gain set runs the
 # same code alone or in a population, so it gets the same bits); no finite-math flags, so NaN tests stay
@@ -724,72 +738,189 @@ def _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec):
         lane.ist[S_NREC] = 1
 
 
+@jit_step
+def delayed_interval(k, m, ja, R):
+    """Ring entries ``(ja, jb)`` of the delayed interval's ends at step k (``R``, always zero, while t - Td < 0)."""
+    j = k - m
+    if j == 0:
+        ja = 0
+    jb = R if j < 0 else (ja + 1 if ja + 1 < R else 0)
+    return ja, jb
+
+
+@jit_step
+def right_limit_entry(k, m, jb, R):
+    """Register entry of the delayed signals at the new grid point ``k + 1`` (their left/right limits)."""
+    jn = k + 1 - m
+    return jb if jn > 0 else (0 if jn == 0 else R)
+
+
+@jit_step
+def needs_full_step(G, g0, ng, s, x, xn, xd, xdR, ra, rb, fst, k, m, jb, R, k_load, h, bound):
+    """Must step k (its fast map in ``xn``, ``xd``) be left to :func:`full_step`? Tests only, nothing written.
+
+    Yes when a switch may lie in the step or in its delayed interval, when the
+    delayed signals jump or kink at its end (right limits of their own), when the
+    load steps there, or when the state has left the divergence bound.
+    """
+    if fst[F_KNEXT] < (k - m + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
+        return True
+    jn = k + 1 - m
+    jr = right_limit_entry(k, m, jb, R)
+    if k + 1 == k_load or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
+        return True
+    return not (abs(xn[0]) <= bound and abs(xn[1]) <= bound)
+
+
+@jit_step
+def commit_step(ra, rb, w, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, s, x, xn, xd, xdR, ue, fst, t1, h, has_b):
+    """The end of a step that needs no full step (its metric piece already added): register, state, piece start."""
+    push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
+    if has_b:
+        push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
+    for q in range(NX):
+        xdR[q] = xd[q]
+        x[q] = xn[q]
+    fst[F_TPREV] = t1
+    fst[F_YPREV] = xn[1]
+    fst[F_DYPREV] = xdR[1]
+
+
 @jit
-def run_lane(M, S, Rw, i, lane, acc, rec):
-    """Simulate gain set i (row i of ``Rw``) over the horizon into ``acc``; return (flags, switches, records)."""
+def full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja, jb, w):
+    """Step k with everything a step may hold: the slow step, right limits, the load step, any metric piece.
+
+    Returns False once the state has diverged.
+    """
     Phi, GamH, aff, A, B, c, G, g0, ng = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0, M.ng
-    Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB = Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], Rw.CaA[i], Rw.CbA[i], Rw.CaB[i], \
-        Rw.CbB[i]
     x, xn, xd, xdR, xdd, ue, ra, rb, ist, fst = lane.x, lane.xn, lane.xd, lane.xdR, lane.xdd, lane.ue, lane.ra, \
         lane.rb, lane.ist, lane.fst
     h, m, has_b = S.h, S.m, S.has_b
-    Ts0, Ts_row = M.Ts0, M.Ts_row
-    rt, rx, rmode, rTs, rTm, ru = rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u
     R = m + 2
-    keep = rec.t.shape[0] > 0
-    _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec)
-    ja, w = R, 1  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
-    for k in range(S.n_steps):
-        tk = k * h
-        dmax = 1.0 if k < S.n_steps - 1 else (S.t_end - tk) / h
-        j = k - m
-        if j == 0:
-            ja = 0
-        jb = R if j < 0 else (ja + 1 if ja + 1 < R else 0)
+    tk = k * h
+    dmax = 1.0 if k < S.n_steps - 1 else (S.t_end - tk) / h
+    j = k - m
+    s = ist[S_MODE]
+    fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
+    if dmax < 1.0 or fst[F_KNEXT] < (j + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
+        slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec)
         s = ist[S_MODE]
-        fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
-        if dmax < 1.0 or fst[F_KNEXT] < (j + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
-            slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec)
-            s = ist[S_MODE]
-        push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
-        if has_b:
-            push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
-        jn = k + 1 - m
-        jr = jb if jn > 0 else (0 if jn == 0 else R)
-        loading = k + 1 == S.k_load
-        if loading:  # the load torque steps at the new grid point: from it on, the loaded slots
-            s += LOADED
-            ist[S_MODE] = s
-        # the delayed signals jump (t = Td) or kink (2 Td, ...), or the load steps, at the new grid point:
-        # right limits of their own
-        if loading or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
-            push_right_limits(A, B, c, s, Ca, Cb, ra, rb, w, jr, xn, xdR, xdd, h)
-        else:
-            for q in range(NX):
-                xdR[q] = xd[q]
-        t1 = tk + dmax * h
-        live = close_step(x, xn, xd, xdR, ist, fst, acc, t1, S.r0, S.bound)
-        if loading:
-            mark_load_step(acc, t1, x[1])
-        if keep:
-            _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
-                    rb[jr, RV] if jn >= 0 else 0.0, S.Tc, h)
-        if not live:
-            break
-        w = w + 1 if w + 1 < R else 0
-        if j >= 0:
-            ja = jb
-    acc[I_EEND] = S.r0 - x[1]
-    return ist[S_FLAGS], ist[S_NSW], ist[S_NREC]
+    push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
+    if has_b:
+        push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
+    jn = k + 1 - m
+    jr = right_limit_entry(k, m, jb, R)
+    loading = k + 1 == S.k_load
+    if loading:  # the load torque steps at the new grid point: from it on, the loaded slots
+        s += LOADED
+        ist[S_MODE] = s
+    # the delayed signals jump (t = Td) or kink (2 Td, ...), or the load steps, at the new grid point:
+    # right limits of their own
+    if loading or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
+        push_right_limits(A, B, c, s, Ca, Cb, ra, rb, w, jr, xn, xdR, xdd, h)
+    else:
+        for q in range(NX):
+            xdR[q] = xd[q]
+    t1 = tk + dmax * h
+    live = close_step(x, xn, xd, xdR, ist, fst, acc, t1, S.r0, S.bound)
+    if loading:
+        mark_load_step(acc, t1, x[1])
+    if rec.t.shape[0] > 0:
+        _record(M.Ts0, M.Ts_row, x, ist, rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u, t1, ra[w, RV], rb[w, RV],
+                rb[w, RFR], rb[jr, RV] if jn >= 0 else 0.0, S.Tc, h)
+    return live
 
 
 @jit
-def run_population(M, S, Rw, acc, flags, nsw):
-    """Every gain set (row of ``Rw``'s arrays and of ``acc``); no trajectories kept."""
-    e = np.zeros(0)
-    rec = Record(e, np.zeros((0, NX)), np.zeros(0, np.int64), e, e, e, e, np.zeros(0, np.int64))
-    lane = new_lane(S.m, S.cap, M.K.max())
-    for i in range(acc.shape[0]):
-        f, ns, _ = run_lane(M, S, Rw, i, lane, acc[i], rec)
-        flags[i] = f
-        nsw[i] = ns
+def run_lane(M, S, Rw, i, lane, acc, rec):
+    """Simulate gain set i (row i of ``Rw``) over the horizon into ``acc``; return (flags, switches, records).
+
+    Two loops. The inner one runs the quiet steps (:func:`needs_full_step` says
+    no, the metric piece is quiet): the fast map, the register, the four
+    quadrature nodes, and no call on any path, because a rare call in the step
+    loop (the metric split, the slow step) cost every step spilled registers and
+    reloaded arrays (measured: 20-40 % of the run). It stops, before writing
+    anything, at the first step that is not quiet; the outer loop adds that
+    step's split metric piece (:func:`study.accumulator.accumulate`) or runs it as
+    a :func:`full_step`, and resumes. Every array is unpacked here, once: taken
+    from a structure inside a loop, it would be reference-counted on every pass.
+    The arithmetic of a step is the same either way, so the results are bit for
+    bit those of one loop over :func:`full_step`.
+    """
+    Phi, GamH, aff, A, B, c, G, g0, ng = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0, M.ng
+    Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB = Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], Rw.CaA[i], Rw.CbA[i], Rw.CaB[i], \
+        Rw.CbB[i]
+    x, xn, xd, xdR, ue, ra, rb, ist, fst = lane.x, lane.xn, lane.xd, lane.xdR, lane.ue, lane.ra, lane.rb, lane.ist, \
+        lane.fst
+    Ts0, Ts_row = M.Ts0, M.Ts_row
+    rt, rx, rmode, rTs, rTm, ru = rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u
+    h, m, has_b, r0, bound, Tc, k_load = S.h, S.m, S.has_b, S.r0, S.bound, S.Tc, S.k_load
+    k_end = S.n_steps - 1  # the last step may end before a whole step: always a full one
+    R = m + 2
+    keep = rt.shape[0] > 0
+    _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec)
+    ja, w = R, 1  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
+    k = 0
+    while k < S.n_steps:
+        s = ist[S_MODE]
+        # the grid time carried from step to step: multiplied next to the sum, LLVM would fuse k h into
+        # t1 = k h + h (one rounding, not the full step's two) and change the bits
+        tk = k * h
+        t1 = tk
+        split = False
+        while k < k_end:
+            ja_k, jb = delayed_interval(k, m, ja, R)
+            fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja_k, jb, h, has_b, xn, xd, ue)
+            # the tests of needs_full_step, written out: an inlined piece's array arguments are reference-counted
+            # on every pass of a loop
+            if fst[F_KNEXT] < (k - m + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
+                break
+            jn = k + 1 - m
+            jr = jb if jn > 0 else (0 if jn == 0 else R)
+            if k + 1 == k_load or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
+                break
+            if not (abs(xn[0]) <= bound and abs(xn[1]) <= bound):
+                break
+            t1 = tk + h
+            t0 = fst[F_TPREV]
+            H = t1 - t0
+            m0 = H * fst[F_DYPREV]
+            m1 = H * xd[1]
+            if not (H > 0.0 and is_quiet(fst[F_YPREV], xn[1], m0, m1, r0)):
+                split = True
+                break
+            add_quiet(acc, t0, t1, H, fst[F_YPREV], xn[1], m0, m1, r0)
+            # commit_step, written out
+            push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
+            if has_b:
+                push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
+            for q in range(NX):
+                xdR[q] = xd[q]
+                x[q] = xn[q]
+            fst[F_TPREV] = t1
+            fst[F_YPREV] = xn[1]
+            fst[F_DYPREV] = xdR[1]
+            if keep:
+                _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
+                        rb[jr, RV] if jn >= 0 else 0.0, Tc, h)
+            w = w + 1 if w + 1 < R else 0
+            ja = jb if k >= m else ja_k
+            k += 1
+            tk = k * h
+        if k >= S.n_steps:
+            break
+        ja, jb = delayed_interval(k, m, ja, R)
+        if split:  # a quiet step but for its metric piece (t1 its end): the piece split at its levels, the rest as above
+            accumulate(acc, fst[F_TPREV], t1, fst[F_YPREV], xn[1], fst[F_DYPREV], xd[1], r0)
+            commit_step(ra, rb, w, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, s, x, xn, xd, xdR, ue, fst, t1, h, has_b)
+            if keep:
+                _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
+                        rb[right_limit_entry(k, m, jb, R), RV] if k + 1 >= m else 0.0, Tc, h)
+        elif not full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja, jb, w):
+            break
+        w = w + 1 if w + 1 < R else 0
+        if k >= m:
+            ja = jb
+        k += 1
+    acc[I_EEND] = r0 - x[1]
+    return ist[S_FLAGS], ist[S_NSW], ist[S_NREC]
