@@ -157,7 +157,7 @@ def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0):
     """A quiet piece (:func:`is_quiet`, ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``) into ``acc``.
 
     Call-free, so that an engine's step loop can hold it without a call on its
-    common path (see :func:`study.kernel.quiet_steps`).
+    common path (see :func:`study.kernel.run_lane`).
     """
     if y1 > acc[I_WMAX]:
         acc[I_WMAX] = y1

@@ -756,23 +756,6 @@ def right_limit_entry(k, m, jb, R):
 
 
 @jit_step
-def needs_full_step(G, g0, ng, s, x, xn, xd, xdR, ra, rb, fst, k, m, jb, R, k_load, h, bound):
-    """Must step k (its fast map in ``xn``, ``xd``) be left to :func:`full_step`? Tests only, nothing written.
-
-    Yes when a switch may lie in the step or in its delayed interval, when the
-    delayed signals jump or kink at its end (right limits of their own), when the
-    load steps there, or when the state has left the divergence bound.
-    """
-    if fst[F_KNEXT] < (k - m + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
-        return True
-    jn = k + 1 - m
-    jr = right_limit_entry(k, m, jb, R)
-    if k + 1 == k_load or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
-        return True
-    return not (abs(xn[0]) <= bound and abs(xn[1]) <= bound)
-
-
-@jit_step
 def commit_step(ra, rb, w, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, s, x, xn, xd, xdR, ue, fst, t1, h, has_b):
     """The end of a step that needs no full step (its metric piece already added): register, state, piece start."""
     push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
@@ -835,8 +818,9 @@ def full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja,
 def run_lane(M, S, Rw, i, lane, acc, rec):
     """Simulate gain set i (row i of ``Rw``) over the horizon into ``acc``; return (flags, switches, records).
 
-    Two loops. The inner one runs the quiet steps (:func:`needs_full_step` says
-    no, the metric piece is quiet): the fast map, the register, the four
+    Two loops. The inner one runs the quiet steps (no switch possible in the step
+    or its delayed interval, smooth delayed signals at its end, no load step,
+    bounded state, a quiet metric piece): the fast map, the register, the four
     quadrature nodes, and no call on any path, because a rare call in the step
     loop (the metric split, the slow step) cost every step spilled registers and
     reloaded arrays (measured: 20-40 % of the run). It stops, before writing
@@ -871,8 +855,7 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
         while k < k_end:
             ja_k, jb = delayed_interval(k, m, ja, R)
             fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja_k, jb, h, has_b, xn, xd, ue)
-            # the tests of needs_full_step, written out: an inlined piece's array arguments are reference-counted
-            # on every pass of a loop
+            # the tests, written out: an inlined piece's array arguments would be reference-counted on every pass
             if fst[F_KNEXT] < (k - m + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
                 break
             jn = k + 1 - m
@@ -890,7 +873,7 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
                 split = True
                 break
             add_quiet(acc, t0, t1, H, fst[F_YPREV], xn[1], m0, m1, r0)
-            # commit_step, written out
+            # commit_step, written out for the same reason
             push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
             if has_b:
                 push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
