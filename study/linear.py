@@ -172,28 +172,41 @@ def open_loop(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> ct.St
 
 
 def margins(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> dict:
-    """Gain margin (dB), phase margin (deg), crossover frequencies, delay margin (s), sensitivity peak ``Ms``."""
+    """Gain margin (dB), phase margin (deg), crossover frequencies, delay margin (s), sensitivity peak ``Ms``.
+
+    One ``control.stability_margins(..., returnall=True)`` serves them all: the
+    gain and phase margins are the crossings python-control itself reports
+    without ``returnall`` (gain margin closest to 0 dB, phase margin smallest in
+    size), the delay margin needs every gain crossover (:func:`_delay_margin`).
+    """
     import control as ct
 
-    L = open_loop(plant, variant, gains, pade_order)
-    gm, pm, sm, wpc, wgc, _wms = ct.stability_margins(L)
+    GM, PM, SM, w180, wc, _ws = (np.atleast_1d(np.asarray(v, dtype=float))
+                                 for v in ct.stability_margins(open_loop(plant, variant, gains, pade_order),
+                                                               returnall=True))
+    gm, wpc = float("inf"), float("nan")
+    if GM.size and not np.isinf(GM).all():
+        with np.errstate(divide="ignore"):
+            i = int(np.argmin(np.abs(np.log(GM))))
+        gm, wpc = GM[i], w180[i]
+    pm, wgc = float("inf"), float("nan")
+    if PM.size:
+        j = int(np.argmin(np.abs(PM)))
+        pm, wgc = PM[j], wc[j]
+    sm = float(SM.min()) if SM.size else float("inf")
     gm_db = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
     return {
         "gain_margin_db": gm_db, "phase_margin_deg": float(pm),
         "phase_crossover_rad_s": float(wpc), "gain_crossover_rad_s": float(wgc),
-        "delay_margin_s": _delay_margin(L), "sensitivity_peak": float(1.0 / sm) if sm > 0 else float("inf"),
+        "delay_margin_s": _delay_margin(PM, wc), "sensitivity_peak": float(1.0 / sm) if sm > 0 else float("inf"),
     }
 
 
-def _delay_margin(L) -> float:
+def _delay_margin(pm: np.ndarray, wgc: np.ndarray) -> float:
     """The smallest extra delay that destabilises: min over the gain crossovers of ``(PM mod 360) / w``, s.
 
     Each crossover's phase margin taken in [0, 360) deg: a crossover with a
     negative margin of a stable loop (phase lead) still needs a positive delay.
     """
-    import control as ct
-
-    _gm, pm, _sm, _wpc, wgc, _wms = ct.stability_margins(L, returnall=True)
-    pm, wgc = np.atleast_1d(pm).astype(float), np.atleast_1d(wgc).astype(float)
     ok = np.isfinite(pm) & (wgc > 0)
     return float(np.min(np.deg2rad(np.mod(pm[ok], 360.0)) / wgc[ok])) if ok.any() else float("inf")
