@@ -485,6 +485,7 @@ def _robustness_figure(d: dict):
 def cmd_margins(args) -> int:
     from . import frequency, linear
     from .model_spec import load_model
+    from .robustness import json_value
 
     model = load_model(args.model)
     sc = _scenario(args, model)
@@ -497,7 +498,8 @@ def cmd_margins(args) -> int:
 
         _save_figure(fig_loop_bode(model.plant, sc.variant, gains), plot)
     d = {"variant": sc.variant, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, gains))),
-         "exact_delay": _json_safe(exact), f"pade_{linear.PADE_ORDER}": _json_safe(pade)}
+         "exact_delay": {k: json_value(v) for k, v in exact.items()},
+         f"pade_{linear.PADE_ORDER}": {k: json_value(v) for k, v in pade.items()}}
     if args.json:
         print(json.dumps(d, allow_nan=False))
         return 0
@@ -512,6 +514,7 @@ def cmd_pareto(args) -> int:
     from .ga import GASettings
     from .model_spec import load_model
     from .pareto import FRONTS, pareto_front, place_on_front, point_metrics
+    from .robustness import json_rows
 
     if args.seed < 0:
         raise StudyError(f"--seed must be >= 0, got {args.seed}")
@@ -531,7 +534,7 @@ def cmd_pareto(args) -> int:
         _save_figure(fig_pareto(front, placed, args.against, Objective.from_model(model).overshoot_limit_pct), plot)
     d = {**sc.as_dict(), "against": args.against, "seed": args.seed, "population": settings.population,
          "generations": settings.generations, **{k: int(front.attrs[k]) for k in ("n_evaluated", "n_feasible")},
-         "front": _records(front), "placed": _records(placed)}
+         "front": json_rows(front), "placed": json_rows(placed)}
     if args.json:
         print(json.dumps(d, allow_nan=False))
         return 0
@@ -542,16 +545,6 @@ def cmd_pareto(args) -> int:
     print(f"{name}: ITAE {_num(p['itae'])}, {col} {_num(p[col])}: "
           + (f"dominated by {p['n_dominating']} front points" if p["dominated"] else "not dominated by the front"))
     return 0
-
-
-def _records(df) -> list[dict]:
-    """A DataFrame's rows as JSON-safe dicts (null for NaN, plain Python numbers)."""
-    return [_json_safe({k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()})
-            for row in df.to_dict(orient="records")]
-
-
-def _json_safe(d: dict) -> dict:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
 def main(argv=None) -> int:

@@ -104,16 +104,7 @@ def test_an_unreachable_scheduler_is_one_line_after_the_timeout_and_writes_nothi
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pgrep -P")
 def test_a_worker_that_dies_ends_the_campaign_with_one_line_and_status_1(tmp_path):
-    cmd = [sys.executable, "-m", "study", "campaign", "--seeds", "0-1", "--workers", "2", "--generations", "300",
-           "--out", str(tmp_path / "c"), "--no-progress"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    deadline = time.time() + 60
-    workers = []
-    while time.time() < deadline and len(workers) < 2:
-        time.sleep(0.5)
-        workers = _children(proc.pid)
-    assert len(workers) >= 2, "the campaign did not start its two workers"
+    proc, workers = _campaign_with_two_workers(tmp_path, stderr=subprocess.PIPE)
     os.kill(workers[0], signal.SIGKILL)  # as the kernel's OOM killer would
     try:
         err = proc.communicate(timeout=60)[1]
@@ -123,12 +114,7 @@ def test_a_worker_that_dies_ends_the_campaign_with_one_line_and_status_1(tmp_pat
     lines = err.strip().splitlines()
     assert proc.returncode == 1 and len(lines) == 1, err
     assert "a campaign worker process died" in lines[0] and "Traceback" not in err
-    deadline = time.time() + 10
-    while time.time() < deadline and any(_alive(p) for p in workers):
-        time.sleep(0.2)
-    left = [p for p in workers if _alive(p)]
-    for p in left:
-        os.kill(p, signal.SIGKILL)
+    left = _survivors(workers)
     assert not left, f"workers {left} outlived the campaign"
 
 
@@ -163,6 +149,31 @@ def test_seed_lists():
     assert parse_seeds("0-3,7,2") == [0, 1, 2, 3, 7]
 
 
+def _campaign_with_two_workers(tmp_path, stderr):
+    """A long two-worker campaign started in its own session, once both workers run: (process, worker pids)."""
+    cmd = [sys.executable, "-m", "study", "campaign", "--seeds", "0-1", "--workers", "2", "--generations", "300",
+           "--out", str(tmp_path / "c"), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, text=True, start_new_session=True)
+    deadline = time.time() + 60
+    workers = []
+    while time.time() < deadline and len(workers) < 2:
+        time.sleep(0.5)
+        workers = _children(proc.pid)
+    assert len(workers) >= 2, "the campaign did not start its two workers"
+    return proc, workers
+
+
+def _survivors(workers, wait_s: float = 10.0):
+    """The workers still alive after ``wait_s``; killed, so that none is left to the next test."""
+    deadline = time.time() + wait_s
+    while time.time() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.2)
+    left = [p for p in workers if _alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    return left
+
+
 def _children(pid):
     out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
     return [int(p) for p in out]
@@ -179,23 +190,10 @@ def _alive(pid):
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
 def test_kill_9_of_a_campaign_leaves_no_worker_behind(tmp_path):
-    cmd = [sys.executable, "-m", "study", "campaign", "--seeds", "0-1", "--workers", "2", "--generations", "300",
-           "--out", str(tmp_path / "c"), "--no-progress"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 60
-    workers = []
-    while time.time() < deadline and len(workers) < 2:
-        time.sleep(0.5)
-        workers = _children(proc.pid)
-    assert len(workers) >= 2, "the campaign did not start its two workers"
+    proc, workers = _campaign_with_two_workers(tmp_path, stderr=subprocess.DEVNULL)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    deadline = time.time() + 10
-    while time.time() < deadline and any(_alive(p) for p in workers):
-        time.sleep(0.2)
-    left = [p for p in workers if _alive(p)]
-    for p in left:  # do not leave them to the next test
-        os.kill(p, signal.SIGKILL)
+    left = _survivors(workers)
     assert not left, f"workers {left} outlived the killed campaign"
 
 

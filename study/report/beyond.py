@@ -50,7 +50,7 @@ from ..errors import StudyError
 from ..ga import GASettings
 from ..model_spec import Model
 from ..objective import GENES
-from ..scenario import Scenario
+from ..scenario import LOAD_STEP_TIME_S, Scenario
 from ..simulation import simulate
 from . import limit_cycle_figures as lf
 from . import robustness_figures as rf
@@ -122,7 +122,7 @@ class BeyondConfig:
     mc_spread: float = rb.DEFAULT_SPREAD
     mc_seed: int = MC_SEED
     load_step_nm: float = 2.0
-    load_step_time_s: float = 2.5
+    load_step_time_s: float = LOAD_STEP_TIME_S
     ga_population: int = 40
     ga_generations: int = 30
     ga_seed: int = 0
