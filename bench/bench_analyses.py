@@ -13,7 +13,6 @@ Writes ``bench/results/analyses.csv`` and prints a Markdown table.
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import study  # noqa: E402
+from study.atomic import atomic_write  # noqa: E402
 from study.ga import GASettings, run_ga  # noqa: E402
 from study.objective import CachedObjective  # noqa: E402
 from study.robust_tuning import RobustObjective  # noqa: E402
@@ -65,11 +65,7 @@ def main():
                          f"{t_rob / t_nom:.1f}x the nominal run"})
     df = pd.DataFrame(rows)
     df["target_s"] = df["task"].map(TARGETS_S)
-    out = ROOT / "bench" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".analyses.csv.tmp"
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, out / "analyses.csv")
+    atomic_write(ROOT / "bench" / "results" / "analyses.csv", lambda tmp: df.to_csv(tmp, index=False), make_dirs=True)
     print()
     print("| task | wall time | per simulation | target | note |")
     print("|---|---|---|---|---|")

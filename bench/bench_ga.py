@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from baseline import V1Engine  # noqa: E402
 
 import study  # noqa: E402
+from study.atomic import atomic_write  # noqa: E402
 from study.campaign import run_campaign  # noqa: E402
 from study.ga import GASettings, run_ga  # noqa: E402
 from study.objective import CachedObjective  # noqa: E402
@@ -83,11 +84,7 @@ def main():
         (f"campaign: {seeds} seeds of pi on 2 workers, wall", t_camp, int(df["n_simulations"].sum())),
     ]
     res_df = pd.DataFrame(rows, columns=["what", "value", "simulations"])
-    dest = ROOT / "bench" / "results"
-    dest.mkdir(parents=True, exist_ok=True)
-    tmp = dest / ".ga.csv.tmp"
-    res_df.to_csv(tmp, index=False)
-    os.replace(tmp, dest / "ga.csv")
+    atomic_write(ROOT / "bench" / "results" / "ga.csv", lambda tmp: res_df.to_csv(tmp, index=False), make_dirs=True)
     print()
     print("| GA and campaign | value | simulations |")
     print("|---|---|---|")

@@ -17,7 +17,6 @@ Writes ``bench/results/simulate.csv`` and prints a Markdown table.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
@@ -32,6 +31,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import study  # noqa: E402
 from study.accumulator import I_ITAE  # noqa: E402
+from study.atomic import atomic_write  # noqa: E402
 from study.engine import ExactEngine  # noqa: E402
 
 VARIANT, BM, HORIZON = "pi", "physical", 5.0
@@ -139,11 +139,7 @@ def main():
     t_help = startup_s(["--help"])
     t_cli = startup_s(base)
 
-    out = ROOT / "bench" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".simulate.csv.tmp"
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, out / "simulate.csv")
+    atomic_write(ROOT / "bench" / "results" / "simulate.csv", lambda tmp: df.to_csv(tmp, index=False), make_dirs=True)
 
     print()
     print(f"workload: {VARIANT}, {BM} backlash 1 deg, {HORIZON} s, h = {model.numerics.h * 1e3} ms ({n_steps} steps); "

@@ -14,7 +14,6 @@ Writes ``bench/results/step.csv`` and prints a Markdown table.
 from __future__ import annotations
 
 import dataclasses
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from oracle import simulate_oracle  # noqa: E402
 
 import study  # noqa: E402
+from study.atomic import atomic_write  # noqa: E402
 
 DELAY_STEPS = (6, 5, 4, 3, 2)  # m in h = Td / m; 6 is the model's default
 INTEGRALS = ("itae", "iae", "ise", "itse")
@@ -83,11 +83,7 @@ def main():
     df["speedup_vs_default"] = df["time_per_sim_s"].iloc[0] / df["time_per_sim_s"]
     df["within_contract"] = ((df["integrals"] <= CONTRACT["integrals"]) & (df["overshoot_pct"] <= CONTRACT["overshoot_pct"])
                              & (df["times_s"] <= CONTRACT["times_s"]) & (df["switch_mismatches"] == 0))
-    out = ROOT / "bench" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".step.csv.tmp"
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, out / "step.csv")
+    atomic_write(ROOT / "bench" / "results" / "step.csv", lambda tmp: df.to_csv(tmp, index=False), make_dirs=True)
     print()
     print("| h | evaluate(40), per simulation | speed-up | worst integral error | overshoot (points) | times (s) | "
           "switch counts off | within the contract |")
