@@ -62,6 +62,7 @@ lint: $(STAMP) ## ruff on the code and tests
 bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one run
 	$(PY) bench/bench_simulate.py
 	$(PY) bench/bench_ga.py
+	$(PY) bench/bench_kernel.py
 	$(PY) bench/bench_step.py
 	$(PY) bench/bench_analyses.py
 

@@ -121,6 +121,13 @@ def _rows(scenario, p, D, G) -> kernel.Rows:
     return kernel.Rows(*(np.ascontiguousarray(a) for a in (Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB)))
 
 
+def kernel_inputs(model, scenario, G: np.ndarray):
+    """The kernel's arguments for gain sets G (n, 4): shared maps, settings, controller rows (``kernel.Maps``,
+    ``kernel.Settings``, ``kernel.Rows``); ``bench/bench_kernel.py`` times the kernel on them."""
+    p, D, M, S = _setup(model, scenario)
+    return M, S, _rows(scenario, p, D, G)
+
+
 class ExactEngine:
     """The default engine (see the module docstring)."""
 
@@ -130,13 +137,12 @@ class ExactEngine:
     def run_many(model, scenario, G: np.ndarray):
         """Accumulators (n, N_ACC), flags and switch counts of gain sets G (n, 4), no trajectories."""
         n = G.shape[0]
-        p, D, M, S = _setup(model, scenario)
+        M, S, Rw = kernel_inputs(model, scenario, G)
         acc = np.zeros((n, N_ACC))
         flags = np.zeros(n, np.int64)
         nsw = np.zeros(n, np.int64)
-        Rw = _rows(scenario, p, D, G)
         lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
-        rec = _record(0, 0)
+        rec = new_record(0, 0)
         # one compiled call per gain set (about 10 us of dispatch): a compiled loop over them would hold its own
         # copy of the kernel, which LLVM optimises apart from the one of a single gain set (measured: integrals
         # 1e-16 apart, and only when loaded from numba's cache); this way a gain set gets the same bits alone
@@ -147,19 +153,18 @@ class ExactEngine:
     @staticmethod
     def run_one(model, scenario, gains: np.ndarray, trajectory: bool = True) -> Trace:
         """One gain set (4,), with its trajectory at the grid and at every switch when ``trajectory``."""
-        p, D, M, S = _setup(model, scenario)
-        Rw = _rows(scenario, p, D, gains[None, :])
+        M, S, Rw = kernel_inputs(model, scenario, gains[None, :])
         lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
         if not trajectory:
             acc = np.zeros(N_ACC)
-            flags, nsw, _ = kernel.run_lane(M, S, Rw, 0, lane, acc, _record(0, 0))
+            flags, nsw, _ = kernel.run_lane(M, S, Rw, 0, lane, acc, new_record(0, 0))
             return Trace(acc, int(flags), int(nsw))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
             raise StudyError(f"a trajectory of {S.n_steps:.3g} steps is above the limit of {MAX_TRAJECTORY_POINTS:.0e} "
                              "points; shorten --horizon, or ask for the metrics only (--json without --csv/--plot)")
         extra = 2 * S.n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
         while True:
-            rec = _record(S.n_steps + 1 + extra, extra)
+            rec = new_record(S.n_steps + 1 + extra, extra)
             acc = np.zeros(N_ACC)
             flags, nsw, nrec = kernel.run_lane(M, S, Rw, 0, lane, acc, rec)
             if not (flags & TRUNCATED or nsw > extra) or extra > 10**8:
@@ -172,6 +177,7 @@ class ExactEngine:
                      {"h_s": model.numerics.h})
 
 
-def _record(n: int, n_sw: int) -> kernel.Record:
+def new_record(n: int, n_sw: int) -> kernel.Record:
+    """Room for a trajectory of n points and n_sw switches (0, 0: none kept)."""
     return kernel.Record(np.zeros(n), np.zeros((n, 6)), np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n),
                          np.zeros(n_sw), np.zeros(n_sw, np.int64))

@@ -75,8 +75,10 @@ NZ = NX + 2 * NC + 1
 RV, RFL, RFR, RSL, RSR = range(5)
 # kink columns: t, then for a and for b: value, slope left, slope right, curvature left, curvature right
 N_KINK = 11
-# integer and float state of a lane between the pieces
-S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC = range(6)
+# integer and float state of a lane between the pieces; S_NFULL, S_NSLOW count the full and slow steps
+# (where a simulation's time goes: bench/bench_kernel.py)
+S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW = range(8)
+N_IST = 8
 LOADED = 3  # mode slots under a load step: slot + LOADED (study.discretise)
 F_TPREV, F_YPREV, F_DYPREV, F_KNEXT = range(4)
 
@@ -152,7 +154,7 @@ class Lane(NamedTuple):
     ra: np.ndarray  # (m + 3, 5) register of a; the last entry stays zero (t < 0)
     rb: np.ndarray
     kinks: np.ndarray  # (KR, 11) the delayed signals at each recent switch (a ring)
-    ist: np.ndarray  # S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC
+    ist: np.ndarray  # S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW
     fst: np.ndarray  # F_TPREV, F_YPREV, F_DYPREV, F_KNEXT
     z: np.ndarray  # work of the slow step: augmented state, ...
     z2: np.ndarray
@@ -171,7 +173,7 @@ def new_lane(m, cap, kmax):
     return Lane(
         np.zeros(NX), np.zeros(NX), np.zeros(NX), np.zeros(NX), np.zeros(4),
         np.zeros((m + 3, 5)), np.zeros((m + 3, 5)), np.zeros(((m + 2) * cap + 8, N_KINK)),
-        np.zeros(6, np.int64), np.zeros(4),
+        np.zeros(N_IST, np.int64), np.zeros(4),
         np.zeros(NZ), np.zeros(NZ), np.zeros(NZ), np.zeros(kmax + 1), np.zeros(2 * NC), np.zeros(NX),
         np.zeros(nbp), np.zeros((nbp + 1, 2 * NC)), np.zeros((kmax + 1, NX)),
     )
@@ -490,6 +492,29 @@ def advance(X, K, z, delta, out):
 
 
 @jit_step
+def _stays_negative(coef, K, rem, cmax):
+    """A cheap proof that the guard's polynomial stays below zero on [0, rem], so it needs no search.
+
+    For ``0 <= x <= rem``: ``p(x) = c0 + x (c1 + sum_k c_k x^(k-1)) <= c0 + x s`` with
+    ``s = c1 + sum_k max(c_k, 0) rem^(k-1)``. Most guards of a slow step pass it (the far
+    side of the gap, a guard just left): the search (:func:`_first_crossing`, 18
+    evaluations of the polynomial) is then skipped, with the same result. The margin
+    keeps the proof clear of the search's rounding.
+    """
+    c0 = coef[0]
+    margin = 1e-12 * cmax
+    if c0 >= -margin:
+        return False
+    sl = coef[1]
+    r = 1.0
+    for k in range(2, K + 1):
+        r *= rem
+        if coef[k] > 0.0:
+            sl += coef[k] * r
+    return c0 + rem * max(sl, 0.0) < -margin
+
+
+@jit_step
 def locate_switch(G, g0, ng, s, X, K, rem, coef):
     """First guard crossing of mode slot s within ``rem`` steps along the series X: (fraction, guard) or (-1, -1)."""
     best = -1.0
@@ -506,6 +531,8 @@ def locate_switch(G, g0, ng, s, X, K, rem, coef):
         Ke = K
         while Ke > 3 and abs(coef[Ke]) <= 1e-18 * cmax:
             Ke -= 1
+        if _stays_negative(coef, Ke, rem, cmax):
+            continue
         # a guard starts at zero right after a switch: look just past it
         xr = _first_crossing(coef, Ke, rem, 1e-9 * rem)
         if xr >= 0.0 and (best < 0.0 or xr < best):
@@ -784,8 +811,10 @@ def full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja,
     dmax = 1.0 if k < S.n_steps - 1 else (S.t_end - tk) / h
     j = k - m
     s = ist[S_MODE]
+    ist[S_NFULL] += 1
     fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
     if dmax < 1.0 or fst[F_KNEXT] < (j + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
+        ist[S_NSLOW] += 1
         slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec)
         s = ist[S_MODE]
     push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)

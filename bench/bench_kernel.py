@@ -1,0 +1,232 @@
+"""Where a simulation's time goes in the exact kernel (``make bench``).
+
+The kernel (:mod:`study.kernel`) runs most steps in its call-free quiet loop
+and the rest (a switch in the step, the echo of a switch ``Td`` later, the
+right limits at ``t = Td``) as a full step, whose slow part redoes the step by
+Taylor series. This bench measures, in one run, on the workload of
+``bench_simulate.py`` (pi, physical backlash 1 degree, 5 s; Table 3's gains
+and 40 gain sets within +-30 % of them):
+
+1. the counts per simulation (switches, full steps, slow steps), read from the
+   kernel's own counters (``kernel.S_NFULL``, ``kernel.S_NSLOW``);
+2. the time of a quiet step (a run without backlash, where all but a handful
+   of steps are quiet) and, from it, what a full step costs on average;
+3. the pieces of a slow step alone, per mode slot (Taylor series, switch
+   search, advance), with their Taylor degree;
+4. what numba charges to pass arrays into a compiled function, the overhead
+   every full step pays for the about 50 arrays it touches: ten arrays as
+   arguments, the same ten taken from a NamedTuple, one 2-D array holding them.
+
+Writes ``bench/results/kernel.csv`` and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+
+import study  # noqa: E402
+from bench_simulate import FLOPS_PER_STEP, HORIZON, VARIANT, timeit  # noqa: E402
+from study import kernel  # noqa: E402
+from study.accumulator import N_ACC  # noqa: E402
+from study.engine import kernel_inputs, new_record  # noqa: E402
+from study.scenario import Scenario  # noqa: E402
+
+jit = nb.njit(fastmath={"reassoc", "contract"}, error_model="numpy")
+N_CALLS = 200_000
+
+
+def lane_run(model, backlash_model, G):
+    """Median time per simulation of ``kernel.run_lane`` over gain sets G, and the mean counters per simulation."""
+    scenario = Scenario(variant=VARIANT, backlash_model=backlash_model, horizon=HORIZON)
+    M, S, Rw = kernel_inputs(model, scenario, G)
+    lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
+    acc = np.zeros(N_ACC)
+    rec = new_record(0, 0)
+
+    def run_all():
+        counts = np.zeros(3)
+        for i in range(G.shape[0]):
+            _, nsw, _ = kernel.run_lane(M, S, Rw, i, lane, acc, rec)
+            counts += (nsw, lane.ist[kernel.S_NFULL], lane.ist[kernel.S_NSLOW])
+        return counts / G.shape[0]
+
+    t, counts = timeit(run_all, repeat=9)
+    return t / G.shape[0], counts, S.n_steps, M
+
+
+@jit
+def _series_loop(M, s, z, h, X, n):
+    t = 0.0
+    for _ in range(n):
+        z[0] += 1e-15  # a new input each pass, so nothing is hoisted
+        K = kernel.series(M.A, M.B, M.c, M.K, s, z, h, X)
+        t += X[K, 0]
+    return t
+
+
+@jit
+def _locate_loop(M, s, X, K, coef, n):
+    t = 0.0
+    for _ in range(n):
+        X[0, 0] += 1e-18
+        best, _gi = kernel.locate_switch(M.G, M.g0, M.ng, s, X, K, 1.0, coef)
+        t += best
+    return t
+
+
+@jit
+def _advance_loop(X, K, z, out, n):
+    t = 0.0
+    for _ in range(n):
+        X[0, 0] += 1e-18
+        kernel.advance(X, K, z, 0.37, out)
+        t += out[0]
+    return t
+
+
+def slow_pieces(M, h):
+    """ns per call of the slow step's pieces in each mode slot, from a state near a contact switch."""
+    rng = np.random.default_rng(1)
+    z = np.zeros(kernel.NZ)
+    z[: kernel.NX] = rng.normal(size=kernel.NX) * 1e-3
+    z[kernel.IA: kernel.IA + kernel.NC] = rng.normal(size=kernel.NC) * 0.1
+    z[-1] = 1.0
+    X = np.zeros((int(M.K.max()) + 1, kernel.NX))
+    coef = np.zeros(int(M.K.max()) + 1)
+    out = np.zeros(kernel.NZ)
+    rows = []
+    for s in range(3):
+        K = int(M.K[s])
+        _series_loop(M, s, z, h, X, 10)
+        for piece, fn, args in (("Taylor series", _series_loop, (M, s, z, h, X)),
+                                ("switch search", _locate_loop, (M, s, X, K, coef)),
+                                ("advance", _advance_loop, (X, K, z, out))):
+            fn(*args, 10)
+            t, _ = timeit(lambda: fn(*args, N_CALLS), repeat=3)
+            rows.append({"what": f"slot {s} (mode {s - 1}), degree {K}: {piece}", "value": t / N_CALLS * 1e9,
+                         "unit": "ns"})
+    return rows
+
+
+class Ten(NamedTuple):
+    a0: np.ndarray
+    a1: np.ndarray
+    a2: np.ndarray
+    a3: np.ndarray
+    a4: np.ndarray
+    a5: np.ndarray
+    a6: np.ndarray
+    a7: np.ndarray
+    a8: np.ndarray
+    a9: np.ndarray
+
+
+@jit
+def _body_args(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, k):
+    v = a0[0] * a1[0] + a2[0] * a3[0] + a4[0] * a5[0] + a6[0] * a7[0] + a8[0] * a9[0]
+    if k % 7 == 0:
+        v += a0[1] + a9[1]
+    a0[0] = v * 1e-9
+    return v
+
+
+@jit
+def _body_tuple(t, k):
+    return _body_args(t.a0, t.a1, t.a2, t.a3, t.a4, t.a5, t.a6, t.a7, t.a8, t.a9, k)
+
+
+@jit
+def _body_one(a, k):
+    v = a[0, 0] * a[1, 0] + a[2, 0] * a[3, 0] + a[4, 0] * a[5, 0] + a[6, 0] * a[7, 0] + a[8, 0] * a[9, 0]
+    if k % 7 == 0:
+        v += a[0, 1] + a[9, 1]
+    a[0, 0] = v * 1e-9
+    return v
+
+
+@jit
+def _calls_args(t, n):
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9 = t
+    s = 0.0
+    for k in range(n):
+        s += _body_args(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, k)
+    return s
+
+
+@jit
+def _calls_tuple(t, n):
+    s = 0.0
+    for k in range(n):
+        s += _body_tuple(t, k)
+    return s
+
+
+@jit
+def _calls_one(a, n):
+    s = 0.0
+    for k in range(n):
+        s += _body_one(a, k)
+    return s
+
+
+def call_overhead():
+    """ns per call of a compiled function doing ten multiply-adds on ten arrays, by how the arrays come in."""
+    t = Ten(*(np.random.default_rng(i).random(4) for i in range(10)))
+    a = np.stack(list(t))
+    rows = []
+    for what, fn, arg in (("ten arrays as arguments", _calls_args, t), ("ten arrays in a NamedTuple", _calls_tuple, t),
+                          ("one 2-D array", _calls_one, a)):
+        fn(arg, 10)
+        dt, _ = timeit(lambda: fn(arg, N_CALLS * 5), repeat=3)
+        rows.append({"what": f"call of a compiled function, {what}", "value": dt / (N_CALLS * 5) * 1e9, "unit": "ns"})
+    return rows
+
+
+def main():
+    model = study.load_model()
+    gains = np.array(model.published_gains)
+    G40 = gains * np.random.default_rng(2024).uniform(0.7, 1.3, (40, 4))
+    rows = []
+    t_none, c_none, n_steps, _ = lane_run(model, "none", G40)
+    t_quiet = t_none / n_steps
+    rows.append({"what": "quiet step (40 gain sets, no backlash)", "value": t_quiet * 1e9, "unit": "ns"})
+    rows.append({"what": "quiet step: GFlop/s", "value": FLOPS_PER_STEP / t_quiet / 1e9, "unit": "GFlop/s"})
+    M = None
+    for label, G in (("Table 3's gains", gains[None, :]), ("40 gain sets", G40)):
+        t, (nsw, nfull, nslow), _, M = lane_run(model, "physical", G)
+        per_full = (t - (n_steps - nfull) * t_quiet) / nfull
+        rows += [
+            {"what": f"physical, {label}: time per simulation", "value": t * 1e3, "unit": "ms"},
+            {"what": f"physical, {label}: switches", "value": nsw, "unit": "per simulation"},
+            {"what": f"physical, {label}: full steps", "value": nfull, "unit": "per simulation"},
+            {"what": f"physical, {label}: slow steps", "value": nslow, "unit": "per simulation"},
+            {"what": f"physical, {label}: a full step, on average", "value": per_full * 1e6, "unit": "us"},
+            {"what": f"physical, {label}: share of the time in full steps", "value": 100 * per_full * nfull / t,
+             "unit": "%"},
+        ]
+    rows += slow_pieces(M, model.numerics.h)
+    rows += call_overhead()
+    df = pd.DataFrame(rows)
+    study.atomic.atomic_write(ROOT / "bench" / "results" / "kernel.csv", lambda tmp: df.to_csv(tmp, index=False),
+                              make_dirs=True)
+    print()
+    print(f"where the exact kernel's time goes ({VARIANT}, {HORIZON} s, {n_steps} steps)")
+    print()
+    print("| what | value | unit |")
+    print("|---|---|---|")
+    for _, r in df.iterrows():
+        print(f"| {r.what} | {r.value:.4g} | {r.unit} |")
+
+
+if __name__ == "__main__":
+    main()
