@@ -72,7 +72,13 @@ bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one 
 # covers the simulated model and the engine's source but not [targets] or [published], is unchanged).
 WORKERS ?= $(shell nproc)
 SEEDS ?= 0-49
-SENSITIVITY_SEEDS ?= 0-9
+# seeds of the sensitivity campaigns (bounds-tight, bounds-wide, readings), against SEEDS' runs of the same seeds
+SENSITIVITY_SEEDS ?= 0-19
+# seeds of each baseline optimiser and variant, so the report can say how often one stalls; the GA reference
+# rows of the baselines' summary are ga-haupt's runs of these seeds (so SEEDS should cover them)
+BASELINE_SEEDS ?= 0-9
+# (a built campaign does not rerun when only its seeds change: remove its results.parquet and the next
+# `make report` computes the new seeds only, reusing the stored runs)
 RESULTS := results/report
 OUT := report
 MODEL := models/paper.toml
@@ -128,7 +134,7 @@ CAMPAIGN_ARGS_bounds-wide := --variants pi,parallel --ga haupt --seeds $(SENSITI
 	--lower $(WIDE_LOWER) --upper $(WIDE_UPPER)
 CAMPAIGN_ARGS_readings := --variants pi --ga haupt --backlash-model deadzone,physical --play total,half \
 	--seeds $(SENSITIVITY_SEEDS)
-CAMPAIGN_ARGS_baselines := --variants $(ALL_VARIANTS) --optimizer de,nelder-mead,cma,pymoo-ga --seeds 0
+CAMPAIGN_ARGS_baselines := --variants $(ALL_VARIANTS) --optimizer de,nelder-mead,cma,pymoo-ga --seeds $(BASELINE_SEEDS)
 
 $(CAMPAIGNS): $(RESULTS)/%/results.parquet: $(MODEL) $(ENGINE) | $(STAMP)
 	$(TIMED) campaign:$* -- $(CAMPAIGN) $(CAMPAIGN_ARGS_$*) --out $(@D)

@@ -278,6 +278,15 @@ def _make_list(name: str) -> list[str]:
     return m.group(1).split()
 
 
+def test_makefile_campaign_seeds():
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run(["make", "-n", "-C", str(root), "report", "OUT=/nonexistent/report",
+                        "RESULTS=/nonexistent/results", "WORKERS=1"], capture_output=True, text=True)
+    seeds = dict(re.findall(r"campaign:(\S+) -- .*--seeds (\S+)", r.stdout))
+    assert seeds == {"ga-haupt": "0-49", "ga-matlab": "0-49", "bounds-tight": "0-19", "bounds-wide": "0-19",
+                     "readings": "0-19", "baselines": "0-9"}, r.stdout
+
+
 def test_makefile_declares_every_beyond_target():
     assert _make_list("BEYOND_TABLE_NAMES") == list(B.TABLE_NAMES)
     assert ["beyond_" + f for f in _make_list("BEYOND_FIGURE_NAMES")] == B.figure_names(B.FULL)
