@@ -97,7 +97,7 @@ WIDE_UPPER := 500,1000,100,10
 CAMPAIGNS := $(addsuffix /results.parquet,$(addprefix $(RESULTS)/,ga-haupt ga-matlab bounds-tight bounds-wide readings \
 	baselines))
 TABLE_NAMES := closest_reading ga_distribution ga_runs convergence gain_distance bounds readings baselines \
-	best_known margins
+	baselines_summary best_known margins
 PAPER_TABLES := $(patsubst %,$(OUT)/tables/%.csv,paper_gains consistency engine_check)
 TABLES := $(PAPER_TABLES) $(patsubst %,$(OUT)/tables/%.csv,$(TABLE_NAMES))
 # the claim ledger judges the tables and the beyond stage's limit cycles (study/report/tables.py: LEDGER_INPUTS),

@@ -28,6 +28,7 @@ from study.robustness import MEETS
 MODEL = study.load_model()
 TINY = {"population": 8, "generations": 3}
 VERDICTS = {"reproduced", "not reproduced", "underspecified"}
+BASELINE_SEEDS = (0, 1)  # fewer than the GA's (0, 1, 2): the GA's reference rows must keep the baselines' seeds
 # the beyond stage shrunk to seconds: the pipeline and the tables' shape are checked, not the report's numbers
 BEYOND_TINY = B.FULL.replace(lc_horizon_s=6.0, lc_window_s=3.0, map_size=2, map_variants=("pi",),
                              backlash_sweep=(0.0, 3.0, 1.0), plant_factors=(0.5, 2.0, 3), gain_scales=(0.5, 2.0, 3),
@@ -48,7 +49,7 @@ def built(tmp_path_factory):
                  ga_overrides={**TINY, "upper": (500.0, 1000.0, 100.0, 10.0)})
     run_campaign(res / "readings", variants=("pi",), backlash_models=("deadzone", "physical"), plays=("total", "half"),
                  seeds=(0, 1), **kw)
-    run_campaign(res / "baselines", variants=("pi", "feedback"), optimizers=("de", "nelder-mead"), seeds=(0,),
+    run_campaign(res / "baselines", variants=("pi", "feedback"), optimizers=("de", "nelder-mead"), seeds=BASELINE_SEEDS,
                  budget=30, progress=False)
     tables = out / "tables"
     tables.mkdir(parents=True)
@@ -123,6 +124,74 @@ def test_readings_table_is_against_physical_total(built):
     for reading in [("deadzone", "total"), ("deadzone", "half"), ("physical", "half")]:  # each against the base
         assert r.loc[reading, "median_change_pct"] == pytest.approx(100 * (r.loc[reading, "itae_median"] / base - 1))
     assert np.isfinite(r.loc[("physical", "half"), "paper_gains_itae"])
+
+
+def test_baselines_summary_follows_its_runs(built):
+    s = built["tables"]["baselines_summary"]
+    runs = built["tables"]["baselines"]
+    best = built["tables"]["best_known"].set_index("variant")["itae"]
+    combos = set(zip(runs["variant"], runs["optimizer"]))
+    assert set(zip(s.loc[~s.reference, "variant"], s.loc[~s.reference, "optimizer"])) == combos
+    ref = s[s.reference]  # one GA row per variant of the baselines, on the baselines' seeds
+    assert sorted(ref["variant"]) == sorted(runs["variant"].unique())
+    assert (ref["optimizer"] == "ga").all() and (ref["campaign"] == T.GA_REFERENCE_CAMPAIGN).all()
+    assert (s["runs"] == len(BASELINE_SEEDS)).all()
+    assert s["stall_share"].between(0, 1).all() and s["feasible_share"].between(0, 1).all()
+    assert (s["stall_share"] == s["stalled"] / s["runs"]).all()
+    assert (s["itae_min"] <= s["itae_median"]).all() and (s["itae_median"] <= s["itae_max"]).all()
+    assert (s["itae_min"] <= s["itae_ci_low"]).all() and (s["itae_ci_high"] <= s["itae_max"]).all()
+    assert np.allclose(s["stall_itae"], (1 + T.STALL_MARGIN) * s["variant"].map(best))
+    ga = built["tables"]["ga_runs"]
+    pool = pd.concat([runs, ga[(ga.campaign == T.GA_REFERENCE_CAMPAIGN) & ga.seed.isin(BASELINE_SEEDS)]])
+    for r in s.itertuples():  # the stall share counted again from the runs
+        x = pool[(pool.variant == r.variant) & (pool.optimizer == r.optimizer)]
+        assert sorted(x["seed"]) == list(BASELINE_SEEDS)
+        want = np.mean(~x["feasible"].to_numpy(bool) | (x["itae"].to_numpy() > (1 + T.STALL_MARGIN) * best[r.variant]))
+        assert r.stall_share == pytest.approx(want)
+        assert r.itae_median == pytest.approx(x["itae"].median())
+
+
+def _runs(variant, optimizer, campaign, itae, feasible=None, seeds=None) -> pd.DataFrame:
+    n = len(itae)
+    return pd.DataFrame({"variant": variant, "optimizer": optimizer, "campaign": campaign, "itae": itae,
+                         "feasible": [True] * n if feasible is None else feasible,
+                         "seed": list(range(n)) if seeds is None else seeds})
+
+
+def test_baselines_summary_of_a_known_case():
+    best = pd.DataFrame({"variant": ["pi"], "itae": [1.0]})
+    # within the margin, just above it, far above it, feasible but at the best, infeasible at the best
+    base = pd.concat([_runs("pi", "de", "baselines", [1.0, 1.09, 1.11, 3.0]),
+                      _runs("pi", "cma", "baselines", [1.0, 1.0, 1.0, 1.0], feasible=[True, True, True, False])],
+                     ignore_index=True)
+    # the GA: seeds 0-3 as the baselines, seed 7 and the parallel variant are not theirs
+    ga = pd.concat([_runs("pi", "ga", "ga-haupt", [1.0, 1.2, 1.0, 1.0, 9.0], seeds=[0, 1, 2, 3, 7]),
+                    _runs("parallel", "ga", "ga-haupt", [5.0])], ignore_index=True)
+    s = T.baselines_summary_table(base, ga, best).set_index("optimizer")
+    assert list(s.index) == ["de", "cma", "ga"] and list(s["reference"]) == [False, False, True]
+    assert s.loc["de", "stalled"] == 2 and s.loc["de", "stall_share"] == 0.5
+    assert s.loc["cma", "stall_share"] == 0.25 and s.loc["cma", "feasible_share"] == 0.75
+    assert s.loc["ga", "runs"] == 4 and s.loc["ga", "stall_share"] == 0.25 and s.loc["ga", "itae_max"] == 1.2
+    assert s.loc["de", "itae_median"] == pytest.approx(1.1) and s.loc["de", "itae_max"] == 3.0
+    # the margin is the rule: a wider one forgives 1.11, a missing ITAE always stalls
+    assert T.baselines_summary_table(base, ga, best, margin=0.2).set_index("optimizer").loc["de", "stalled"] == 1
+    assert T.stalled_runs(_runs("pi", "de", "baselines", [np.nan]), best).all()
+    assert T.stalled_runs(_runs("series", "de", "baselines", [1.0]), best).all()  # no best known: nothing to reach
+
+
+def test_makefile_campaign_seeds():
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run(["make", "-n", "-C", str(root), "report", "OUT=/nonexistent/report",
+                        "RESULTS=/nonexistent/results", "WORKERS=1"], capture_output=True, text=True)
+    seeds = dict(re.findall(r"campaign:(\S+) -- .*--seeds (\S+)", r.stdout))
+    assert seeds == {"ga-haupt": "0-49", "ga-matlab": "0-49", "bounds-tight": "0-19", "bounds-wide": "0-19",
+                     "readings": "0-19", "baselines": "0-9"}, r.stdout
+
+
+def test_every_table_of_the_tables_stage_is_in_the_makefile(built):
+    built_names = set(built["tables"]) - {"ledger"}  # the ledger is a stage of its own
+    assert set(_make_list("TABLE_NAMES")) == built_names
+    assert {p.stem for p in (built["out"] / "tables").glob("*.csv")} >= built_names
 
 
 def test_figures_written_png_and_svg(built):
@@ -276,15 +345,6 @@ def _make_list(name: str) -> list[str]:
     m = re.search(rf"^{name} := (.*)$", text, flags=re.M)
     assert m, name
     return m.group(1).split()
-
-
-def test_makefile_campaign_seeds():
-    root = Path(__file__).resolve().parents[1]
-    r = subprocess.run(["make", "-n", "-C", str(root), "report", "OUT=/nonexistent/report",
-                        "RESULTS=/nonexistent/results", "WORKERS=1"], capture_output=True, text=True)
-    seeds = dict(re.findall(r"campaign:(\S+) -- .*--seeds (\S+)", r.stdout))
-    assert seeds == {"ga-haupt": "0-49", "ga-matlab": "0-49", "bounds-tight": "0-19", "bounds-wide": "0-19",
-                     "readings": "0-19", "baselines": "0-9"}, r.stdout
 
 
 def test_makefile_declares_every_beyond_target():

@@ -16,7 +16,9 @@ convergence        per variant, GA reading and generation: median and IQR of the
 gain_distance      per variant and GA reading: how far the GA's gains are from Table 3's
 bounds             the GA's result under other search bounds
 readings           the GA's result under other backlash models and play readings
-baselines          other optimisers at the same budget
+baselines          other optimisers at the same budget, one row per run
+baselines_summary  per optimiser and variant: the seeds' ITAE, feasible and stall shares,
+                   with the Haupt GA on the same seeds as a reference
 best_known         per variant: the lowest ITAE found by any run of any campaign
 margins            the contact loop's gain, phase and delay margins, Table 3 and best-known
 =================  ==================================================================
@@ -53,7 +55,11 @@ GENES = ("kp", "ki", "kp1", "kd1")
 ACTIVE_GENES = {"pi": ("kp", "ki"), "parallel": GENES, "feedback": GENES, "series": GENES}
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 20261214
-
+STALL_MARGIN = 0.10
+"""A run *stalls* when its ITAE ends more than this fraction above the best-known ITAE of its variant
+(:func:`best_known_table`: the lowest of any feasible run of any campaign), or when it is infeasible."""
+# the campaign whose runs are the GA's reference rows of the baselines' summary (the seeds of the baselines)
+GA_REFERENCE_CAMPAIGN = "ga-haupt"
 
 
 def load_campaign(results: Path, name: str) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
@@ -242,6 +248,59 @@ def baselines_table(df: pd.DataFrame) -> pd.DataFrame:
     cols = ["optimizer", "variant", "seed", "itae", "overshoot_pct", "rise_time_s", "feasible", *GENES,
             "n_simulations", "wall_s"]
     return df[cols].reset_index(drop=True)
+
+
+def stalled_runs(runs: pd.DataFrame, best: pd.DataFrame, margin: float = STALL_MARGIN) -> pd.Series:
+    """Per run of ``runs``: whether it stalls, i.e. is infeasible or ends with an ITAE more than ``margin``
+    (:data:`STALL_MARGIN`) above the ``itae`` of its variant in ``best`` (:func:`best_known_table`'s). A missing
+    ITAE, or a variant without a best-known run, counts as a stall."""
+    threshold = (1 + margin) * runs["variant"].map(best.set_index("variant")["itae"])
+    return ~runs["feasible"].astype(bool) | ~(runs["itae"] <= threshold)
+
+
+def _summary_row(g: pd.DataFrame, stalled: pd.Series) -> dict:
+    """The ITAE, feasible and stall statistics of one optimiser's runs on one variant."""
+    itae = g["itae"].to_numpy(float)
+    lo, hi = bootstrap_median_ci(itae)
+    return {"runs": len(g), "itae_median": float(np.nanmedian(itae)), "itae_ci_low": lo, "itae_ci_high": hi,
+            "itae_min": float(np.nanmin(itae)), "itae_max": float(np.nanmax(itae)),
+            "feasible_share": float(g["feasible"].mean()), "stalled": int(stalled.sum()),
+            "stall_share": float(stalled.mean())}
+
+
+def baselines_summary_table(baselines: pd.DataFrame, ga: pd.DataFrame, best: pd.DataFrame,
+                            margin: float = STALL_MARGIN) -> pd.DataFrame:
+    """Per optimiser and variant: how the baselines' seeds end, and the GA on the same seeds as a reference.
+
+    ``baselines`` holds the baselines campaign's runs, ``ga`` the reference campaign's
+    (:data:`GA_REFERENCE_CAMPAIGN`; only its runs of the baselines' variants and seeds are used) and
+    ``best`` :func:`best_known_table`'s rows. Rows are in :data:`study.plant.VARIANTS` order, the
+    baselines first and the GA last within a variant.
+
+    Columns: ``variant, optimizer`` (``ga`` for the reference), ``campaign``
+    (``baselines`` or the reference's), ``reference`` (the GA's row),
+    ``runs`` (seeds); ``itae_median, itae_ci_low, itae_ci_high`` (bootstrap
+    95 % CI of the median), ``itae_min, itae_max``; ``feasible_share``;
+    ``best_known_itae`` (the variant's, over every campaign);
+    ``stall_itae`` (``(1 + margin)`` times that); ``stalled`` (runs above
+    ``stall_itae`` or infeasible, :func:`stalled_runs`) and ``stall_share``.
+    """
+    seeds = baselines.groupby("variant")["seed"].unique()
+    ref = ga[ga["variant"].isin(seeds.index)]
+    ref = ref[[s in seeds[v] for v, s in zip(ref["variant"], ref["seed"])]]
+    bk = best.set_index("variant")["itae"]
+    rows = []
+    for reference, runs in ((False, baselines), (True, ref)):
+        stalled = stalled_runs(runs, best, margin)
+        for (v, opt, camp), g in runs.groupby(["variant", "optimizer", "campaign"], sort=False):
+            rows.append({"variant": v, "optimizer": opt, "campaign": camp, "reference": reference,
+                         **_summary_row(g, stalled.loc[g.index]), "best_known_itae": float(bk.get(v, math.nan)),
+                         "stall_itae": (1 + margin) * float(bk.get(v, math.nan))})
+    order = {v: i for i, v in enumerate(VARIANTS)}
+    cols = ["variant", "optimizer", "campaign", "reference", "runs", "itae_median", "itae_ci_low", "itae_ci_high",
+            "itae_min", "itae_max", "feasible_share", "best_known_itae", "stall_itae", "stalled", "stall_share"]
+    out = pd.DataFrame(rows, columns=cols)
+    return out.sort_values("variant", key=lambda s: s.map(order), kind="stable").reset_index(drop=True)
 
 
 def best_known_table(all_runs: pd.DataFrame) -> pd.DataFrame:
@@ -597,6 +656,7 @@ def build_tables(model: Model, results: Path, tables: Path) -> dict[str, pd.Data
                                                      "wide": camp["bounds-wide"][::2]}, model),
         "readings": readings_table(camp["readings"][0], paper, model),
         "baselines": baselines_table(camp["baselines"][0]),
+        "baselines_summary": baselines_summary_table(camp["baselines"][0], camp[GA_REFERENCE_CAMPAIGN][0], best),
         "best_known": best,
         "margins": margins_table(model, best),
     }
