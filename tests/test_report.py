@@ -179,6 +179,23 @@ def test_baselines_summary_of_a_known_case():
     assert T.stalled_runs(_runs("series", "de", "baselines", [1.0]), best).all()  # no best known: nothing to reach
 
 
+def test_baselines_section_shows_the_summary_and_who_stalls(built):
+    md = built["md"]
+    sec = md[md.index('<a id="baselines"></a>'):md.index('<a id="margins"></a>')]
+    s = built["tables"]["baselines_summary"]
+    assert "tables/baselines_summary.csv" in sec and "tables/baselines.csv" in sec
+    assert "| seed |" not in sec.split("Best known per variant")[0]  # the per-run table is linked, not shown
+    assert f"{s['itae_median'].iloc[0]:.5f}" in sec
+    assert f"seeds {BASELINE_SEEDS[0]}-{BASELINE_SEEDS[-1]} per optimiser and variant" in sec
+    label = s["optimizer"].where(~s.reference, f"GA ({T.GA_REFERENCE_CAMPAIGN}, reference)")
+    pooled = s.groupby(label)[["stalled", "runs"]].sum()
+    for o, r in pooled.iterrows():
+        assert f"{o} {r.stalled} of {r.runs} runs" in sec, o
+    share = pooled["stalled"] / pooled["runs"]
+    worst = " and ".join(o for o in label.unique() if share[o] == share.max())
+    assert (f"{worst} stall" in sec) if share.max() > 0 else ("No run of any optimiser stalls" in sec)
+
+
 def test_makefile_campaign_seeds():
     root = Path(__file__).resolve().parents[1]
     r = subprocess.run(["make", "-n", "-C", str(root), "report", "OUT=/nonexistent/report",

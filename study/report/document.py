@@ -76,7 +76,8 @@ def _reading_label(r) -> str:
 def load_tables(tables: Path) -> dict[str, pd.DataFrame]:
     """Every table the document reads, by name (the beyond stage's as ``beyond_<name>``)."""
     names = ["ledger", "paper_gains", "consistency", "engine_check", "closest_reading", "ga_distribution",
-             "ga_runs", "convergence", "gain_distance", "bounds", "readings", "baselines", "best_known", "margins"]
+             "ga_runs", "convergence", "gain_distance", "bounds", "readings", "baselines", "baselines_summary", "best_known",
+             "margins"]
     out = {n: pd.read_csv(tables / f"{n}.csv") for n in names}
     out["paper_gains"]["stable"] = out["paper_gains"]["stable"].astype(bool)
     return out | load_beyond(tables)
@@ -262,7 +263,8 @@ def methods_section(model: Model, t: dict, prov: dict) -> str:
         f"[{s['lower'][3]:g}, {s['upper'][3]:g}]; J = ITAE when stable with overshoot below the limit, a finite "
         f"penalty above any feasible J otherwise. Seeds {_seed_text(hs['seeds'])} per variant and reading.",
         "- **Baselines** (`study/optimizers.py`): SciPy differential evolution, multi-start Nelder-Mead, CMA-ES and "
-        "pymoo's GA at the same simulation budget.",
+        f"pymoo's GA at the same simulation budget, seeds {_seed_text(prov['campaigns']['baselines']['seeds'])} per "
+        "optimiser and variant.",
         f"- **Statistics**: medians with percentile-bootstrap 95 % confidence intervals ({T.BOOTSTRAP_RESAMPLES} "
         "resamples, fixed seed), interquartile ranges, shares of runs.\n")
 
@@ -440,16 +442,44 @@ def readings_section(model: Model, t: dict) -> str:
                                  "median_change_pct": ("vs physical, total %", "+.1f")}) + "\n")
 
 
+def _optimizer_label(r) -> str:
+    """An optimiser of the baselines' summary for the text: the GA's reference row with its campaign."""
+    return f"GA ({r['campaign']}, reference)" if bool(r["reference"]) else r["optimizer"]
+
+
+def _stall_sentence(summary: pd.DataFrame) -> str:
+    """Which optimiser stalls most often, pooled over the variants (``summary``: the baselines' summary with
+    ``label``, the optimiser as the text names it)."""
+    pooled = summary.groupby("label", sort=False)[["stalled", "runs"]].sum()
+    pooled["share"] = pooled["stalled"] / pooled["runs"]
+    each = "; ".join(f"{k} {int(r.stalled)} of {int(r.runs)} runs ({fmt(100 * r.share, '.0f')} %)"
+                     for k, r in pooled.iterrows())
+    top = pooled[pooled["share"] == pooled["share"].max()]
+    if not len(top) or top["share"].iloc[0] == 0:
+        return f"No run of any optimiser stalls on these seeds ({each}).\n"
+    worst = " and ".join(top.index)
+    return f"Pooled over the variants, {worst} stall{'s' if len(top) == 1 else ''} most often: {each}.\n"
+
+
 def baselines_section(model: Model, t: dict) -> str:
-    """4.7: the other optimisers and the best-known optimum per variant."""
+    """4.7: the other optimisers over the seeds, the GA on the same seeds, and the best-known optimum per variant."""
+    summary = t["baselines_summary"].copy()
+    summary["label"] = [_optimizer_label(r) for _, r in summary.iterrows()]
+    margin = fmt(100 * T.STALL_MARGIN, "g")
     return _lines(
         '### 4.7 Baselines and the best-known optimum <a id="baselines"></a>\n',
-        "Other optimisers at the GA's budget ([`tables/baselines.csv`](tables/baselines.csv)):\n",
-        md_table(t["baselines"], {"optimizer": ("optimiser", ""), "variant": ("variant", ""), "seed": ("seed", ""),
-                                  "itae": ("ITAE", ".5f"), "overshoot_pct": ("overshoot %", ".2f"),
-                                  "kp": ("kp", ".4g"), "ki": ("ki", ".4g"), "kp1": ("kp1", ".4g"),
-                                  "kd1": ("kd1", ".4g"), "n_simulations": ("simulations", ""),
-                                  "wall_s": ("wall (s)", ".1f")}) + "\n",
+        f"Other optimisers at the GA's budget, seeds {_seed_text(t['baselines']['seed'].unique())} per optimiser and "
+        "variant, beside the Haupt GA on the same seeds. A run *stalls* when it is infeasible or its ITAE ends more "
+        f"than {margin} % above the best known of its variant (below; `study.report.tables.STALL_MARGIN`) "
+        "([`tables/baselines_summary.csv`](tables/baselines_summary.csv), every run in "
+        "[`tables/baselines.csv`](tables/baselines.csv)):\n",
+        md_table(summary, {"variant": ("variant", ""), "label": ("optimiser", ""), "runs": ("runs", ""),
+                           "itae_median": ("median ITAE", ".5f"), "itae_ci_low": ("95 % CI low", ".5f"),
+                           "itae_ci_high": ("95 % CI high", ".5f"), "itae_min": ("min", ".5f"),
+                           "itae_max": ("max", ".5f"), "feasible_share": ("feasible", ".2f"),
+                           "stall_itae": (f"stalls above (best known + {margin} %)", ".5f"),
+                           "stall_share": ("stall share", ".2f")}) + "\n",
+        _stall_sentence(summary),
         "Best known per variant, over every run of every campaign "
         "([`tables/best_known.csv`](tables/best_known.csv)); these are the *reproduced optimum* of the Fig. 4 "
         "reproductions:\n",
