@@ -75,8 +75,12 @@ def get_engine(name):
 @lru_cache(maxsize=64)
 def _maps(params_key: tuple, dynamics: str, h: float, r0: float, load_nm: float):
     D = discretise(np.array(params_key), dynamics, h, r0, load_nm)
+    # a guard's slope G x' = G (A x + B u + c) from the state and the inputs, per slot (the quiet step's rows)
+    GA = np.einsum("sgj,sji->sgi", D.G, D.A)
+    GB = np.einsum("sgj,sjk->sgk", D.G, D.B)
+    Gc = np.einsum("sgj,sj->sg", D.G, D.c)
     return D, kernel.Maps(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.Ts_row,
-                          D.Ts0, D.H5)
+                          D.Ts0, D.H5, *(np.ascontiguousarray(a) for a in (GA, GB, Gc)))
 
 
 def _setup(model, scenario):
@@ -111,14 +115,23 @@ def _load_step_index(scenario, h: float) -> int:
 
 
 def _rows(scenario, p, D, G) -> kernel.Rows:
-    """Controller rows of gain sets G (n, 4), one row each, with their curvature rows per mode slot."""
+    """Controller rows of gain sets G (n, 4), one row each, with their slope and curvature rows per mode slot.
+
+    With ``x' = A x + B u + c`` in slot s: ``a' = CaA x + CaB u + Cac`` and
+    ``CaA x' = CaAA x + CaAB u + CaAc`` (the same for b), so that the quiet step
+    gets the delayed signals' slopes and curvatures from the new state directly.
+    """
     Ca, Da, Cb, Db, _ = controller_rows(scenario.dynamics, scenario.variant, p, G)
-    CaA = np.einsum("nj,sji->nsi", Ca, D.A)  # Ca A[s]
-    CbA = np.einsum("nj,sji->nsi", Cb, D.A)
-    CaB = np.einsum("nj,sjk->nsk", Ca, D.B)  # Ca B[s]
-    CbB = np.einsum("nj,sjk->nsk", Cb, D.B)
+    rows = {}
+    for name, C in (("a", Ca), ("b", Cb)):
+        CA = np.einsum("nj,sji->nsi", C, D.A)  # C A[s]
+        rows[name] = (CA, np.einsum("nj,sjk->nsk", C, D.B), np.einsum("nj,sj->ns", C, D.c),
+                      np.einsum("nsj,sji->nsi", CA, D.A), np.einsum("nsj,sjk->nsk", CA, D.B),
+                      np.einsum("nsj,sj->ns", CA, D.c))
     r0 = scenario.r0
-    return kernel.Rows(*(np.ascontiguousarray(a) for a in (Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB)))
+    (CaA, CaB, Cac, CaAA, CaAB, CaAc), (CbA, CbB, Cbc, CbAA, CbAB, CbAc) = rows["a"], rows["b"]
+    return kernel.Rows(*(np.ascontiguousarray(a) for a in (Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB, Cac, Cbc,
+                                                           CaAA, CbAA, CaAB, CbAB, CaAc, CbAc)))
 
 
 def kernel_inputs(model, scenario, G: np.ndarray):

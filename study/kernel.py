@@ -60,10 +60,13 @@ from .accumulator import (
 # reassociation lets LLVM overlap the short dot products (deterministic for one build: a gain set runs the
 # same code alone or in a population, so it gets the same bits); no finite-math flags, so NaN tests stay
 # valid; error_model "numpy": a division by zero gives inf/NaN (caught as divergence), never an exception
-jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy")
+jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", _nrt=False)
 # the pieces of a step are inlined in numba's IR: each array argument of a call is passed as seven machine
 # words, and a call of the fast step with its seventeen arrays cost more than the step (measured)
-jit_step = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", inline="always")
+jit_step = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", inline="always",
+                   _nrt=False)
+# allocating the work arrays needs numba's memory manager
+jit_alloc = nb.njit(cache=True)
 
 # layout of the augmented state z (see study.discretise): x, the two quintic inputs, 1
 NX = 6
@@ -101,10 +104,15 @@ class Maps(NamedTuple):
     Ts_row: np.ndarray
     Ts0: np.ndarray
     H5: np.ndarray
+    GA: np.ndarray  # (S, 2, 6) a guard's slope from the state: G x' = GA x + GB u + Gc
+    GB: np.ndarray  # (S, 2, 2)
+    Gc: np.ndarray  # (S, 2)
 
 
 class Rows(NamedTuple):
-    """Controller rows, one per gain set: ``a = Ca x + Dar``; curvature rows ``CaA[s] = Ca A[s]``, ``CaB[s] = Ca B[s]``."""
+    """Controller rows, one per gain set, per mode slot s (``study.engine``): ``a = Ca x + Dar``,
+    ``a' = CaA[s] x' + ...``: ``CaA[s] = Ca A[s]``, ``CaB[s] = Ca B[s]``, ``Cac[s] = Ca c[s]``; from the state
+    directly, ``a' = CaA x + CaB u + Cac`` and ``CaA x' = CaAA x + CaAB u + CaAc``; the same for b."""
 
     Ca: np.ndarray  # (n, 6)
     Cb: np.ndarray  # (n, 6)
@@ -114,6 +122,14 @@ class Rows(NamedTuple):
     CbA: np.ndarray
     CaB: np.ndarray  # (n, 3, 2)
     CbB: np.ndarray
+    Cac: np.ndarray  # (n, 3)
+    Cbc: np.ndarray
+    CaAA: np.ndarray  # (n, 3, 6)
+    CbAA: np.ndarray
+    CaAB: np.ndarray  # (n, 3, 2)
+    CbAB: np.ndarray
+    CaAc: np.ndarray  # (n, 3)
+    CbAc: np.ndarray
 
 
 class Settings(NamedTuple):
@@ -167,7 +183,7 @@ class Lane(NamedTuple):
     X: np.ndarray  # (K + 1, 6) the state's Taylor coefficients
 
 
-@jit
+@jit_alloc
 def new_lane(m, cap, kmax):
     nbp = cap + 8
     return Lane(
@@ -194,6 +210,31 @@ def _dot(r, x):
     v = 0.0
     for j in range(NX):
         v += r[j] * x[j]
+    return v
+
+
+@jit_step
+def _copy(src, dst, n):
+    """dst[:n] = src[:n], written out: a slice copy would need numba's memory manager, which the kernel runs without."""
+    for q in range(n):
+        dst[q] = src[q]
+
+
+@jit_step
+def _sdot(R, s, x):
+    """Row s of a per-slot matrix R (n_slots, 6) times x; no row view, which would cost a reference count."""
+    v = 0.0
+    for j in range(NX):
+        v += R[s, j] * x[j]
+    return v
+
+
+@jit_step
+def _gdot(G, s, gi, x):
+    """Row gi of slot s of G (n_slots, n_guards, 6) times x."""
+    v = 0.0
+    for j in range(NX):
+        v += G[s, gi, j] * x[j]
     return v
 
 
@@ -291,8 +332,8 @@ def _first_crossing(coef, K, dmax, eps):
 
 
 @jit_step
-def fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue):
-    """The exact step of mode slot s: end state ``xn``, its slope ``xd``, the inputs at the end ``ue``.
+def fast_map(Phi, GamH, aff, s, x, ra, rb, ja, jb, has_b, xn):
+    """The exact map of mode slot s over one step: the end state ``xn``.
 
     ``ja``, ``jb``: register entries at the ends of the delayed interval (right
     limits at its start, left limits at its end).
@@ -308,11 +349,17 @@ def fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, u
         for j in range(NX):
             v += Phi[s, i, j] * x[j]
         xn[i] = v
-    ue[0] = d3
-    ue[1] = e3
-    ue[2] = d4 / h
-    ue[3] = e4 / h
-    _deriv(A, B, c, s, xn, d3, e3, xd)
+
+
+@jit_step
+def fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue):
+    """:func:`fast_map`, with the slope ``xd`` at the step's end and the inputs there ``ue`` (the full step)."""
+    fast_map(Phi, GamH, aff, s, x, ra, rb, ja, jb, has_b, xn)
+    ue[0] = ra[jb, RV]
+    ue[1] = rb[jb, RV]
+    ue[2] = ra[jb, RFL] / h
+    ue[3] = rb[jb, RFL] / h
+    _deriv(A, B, c, s, xn, ue[0], ue[1], xd)
 
 
 @jit_step
@@ -605,7 +652,7 @@ def slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec):
     """Redo the step by Taylor series, locating every switch inside it (and the delayed echoes of past ones)."""
     h = S.h
     z, z2, ist = lane.z, lane.z2, lane.ist
-    z[:NX] = lane.x
+    _copy(lane.x, z, NX)
     z[NZ - 1] = 1.0
     _step_data(lane.ra, lane.rb, ja, jb, lane.data)
     nb_ = _delayed_kinks(lane.kinks, ist, (k - S.m) * h, h, lane.bp) if k >= S.m else 0
@@ -631,7 +678,7 @@ def slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec):
         if best < 0.0:
             if rem > 0.0:
                 advance(lane.X, K, z, rem, z2)
-                z[:] = z2
+                _copy(z2, z, NZ)
             sigma = end_piece
             if ip < nb_ and sigma < dmax:
                 ip += 1
@@ -641,7 +688,7 @@ def slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec):
                 continue
             break
         advance(lane.X, K, z, best, z2)
-        z[:] = z2
+        _copy(z2, z, NZ)
         sigma += best
         take_switch(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec, k * h + sigma * h, gi)
         n_sw += 1
@@ -649,7 +696,7 @@ def slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec):
     KR = lane.kinks.shape[0]
     ist[S_KQ] += nb_
     lane.fst[F_KNEXT] = lane.kinks[ist[S_KQ] % KR, 0] if ist[S_KQ] < ist[S_KN] else np.inf
-    lane.xn[:] = z[:NX]
+    _copy(z, lane.xn, NX)
     # the moving quintics' first coefficients: the inputs and slopes at the step's end
     lane.ue[0] = z[IA]
     lane.ue[1] = z[IB]
@@ -783,17 +830,21 @@ def right_limit_entry(k, m, jb, R):
 
 
 @jit_step
-def commit_step(ra, rb, w, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, s, x, xn, xd, xdR, ue, fst, t1, h, has_b):
-    """The end of a step that needs no full step (its metric piece already added): register, state, piece start."""
-    push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
-    if has_b:
-        push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
-    for q in range(NX):
-        xdR[q] = xd[q]
-        x[q] = xn[q]
-    fst[F_TPREV] = t1
-    fst[F_YPREV] = xn[1]
-    fst[F_DYPREV] = xdR[1]
+def push_quiet(r, w, C, D, CA, CB, Cc, CAA, CAB, CAc, s, xn, u0, u1, du0, du1, h):
+    """Grid point ``w`` of one delayed signal's register at the end of a quiet step, from the end state alone.
+
+    The slope ``C x' = CA xn + CB u + Cc`` and the curvature ``CA x' + CB u' =
+    CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the
+    quiet step never forms ``x'`` (``u``, ``u'``: the inputs and their slopes at
+    the end). Returns the slope, scaled by h.
+    """
+    f = h * (Cc[s] + CB[s, 0] * u0 + CB[s, 1] * u1 + _sdot(CA, s, xn))
+    sv = h * h * (CAc[s] + CAB[s, 0] * u0 + CAB[s, 1] * u1 + CB[s, 0] * du0 + CB[s, 1] * du1 + _sdot(CAA, s, xn))
+    r[w, RV] = D + _dot(C, xn)
+    r[w, RFL] = f
+    r[w, RFR] = f
+    r[w, RSL] = sv
+    r[w, RSR] = sv
 
 
 @jit
@@ -849,22 +900,26 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
 
     Two loops. The inner one runs the quiet steps (no switch possible in the step
     or its delayed interval, smooth delayed signals at its end, no load step,
-    bounded state, a quiet metric piece): the fast map, the register, the four
-    quadrature nodes, and no call on any path, because a rare call in the step
-    loop (the metric split, the slow step) cost every step spilled registers and
-    reloaded arrays (measured: 20-40 % of the run). It stops, before writing
+    bounded state, a quiet metric piece): :func:`fast_map`, and from the end
+    state alone, by the rows of :class:`Maps` and :class:`Rows`, the guards'
+    values and slopes, the slope of ``wl`` and the register entry
+    (:func:`push_quiet`); the guards' values and slopes at a step's start are
+    those at the last one's end. No call on any path, because a rare call in the
+    step loop (the metric split, the slow step) cost every step spilled registers
+    and reloaded arrays (measured: 20-40 % of the run). It stops, before writing
     anything, at the first step that is not quiet; the outer loop adds that
-    step's split metric piece (:func:`study.accumulator.accumulate`) or runs it as
-    a :func:`full_step`, and resumes. Every array is unpacked here, once: taken
-    from a structure inside a loop, it would be reference-counted on every pass.
-    The arithmetic of a step is the same either way, so the results are bit for
-    bit those of one loop over :func:`full_step`.
+    step's split metric piece (:func:`study.accumulator.accumulate`) or runs it
+    as a :func:`full_step`, and resumes. Every array is unpacked here, once:
+    taken from a structure inside a loop, it would be reference-counted on
+    every pass.
     """
     Phi, GamH, aff, A, B, c, G, g0, ng = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0, M.ng
+    GA, GB, Gc = M.GA, M.GB, M.Gc
     Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB = Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], Rw.CaA[i], Rw.CbA[i], Rw.CaB[i], \
         Rw.CbB[i]
-    x, xn, xd, xdR, ue, ra, rb, ist, fst = lane.x, lane.xn, lane.xd, lane.xdR, lane.ue, lane.ra, lane.rb, lane.ist, \
-        lane.fst
+    Cac, Cbc, CaAA, CbAA, CaAB, CbAB, CaAc, CbAc = Rw.Cac[i], Rw.Cbc[i], Rw.CaAA[i], Rw.CbAA[i], Rw.CaAB[i], \
+        Rw.CbAB[i], Rw.CaAc[i], Rw.CbAc[i]
+    x, xn, xd, xdR, ra, rb, ist, fst = lane.x, lane.xn, lane.xd, lane.xdR, lane.ra, lane.rb, lane.ist, lane.fst
     Ts0, Ts_row = M.Ts0, M.Ts_row
     rt, rx, rmode, rTs, rTm, ru = rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u
     h, m, has_b, r0, bound, Tc, k_load = S.h, S.m, S.has_b, S.r0, S.bound, S.Tc, S.k_load
@@ -876,16 +931,33 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
     k = 0
     while k < S.n_steps:
         s = ist[S_MODE]
+        # the guards at the step's start (an unused guard slot: row 0, g0 = -1, never fires)
+        gs0 = g0[s, 0] + _gdot(G, s, 0, x)
+        gds0 = _gdot(G, s, 0, xdR)
+        gs1 = g0[s, 1] + _gdot(G, s, 1, x)
+        gds1 = _gdot(G, s, 1, xdR)
         # the grid time carried from step to step: multiplied next to the sum, LLVM would fuse k h into
         # t1 = k h + h (one rounding, not the full step's two) and change the bits
         tk = k * h
         t1 = tk
+        k_entry = k
         split = False
+        u0 = u1 = wl1 = 0.0
         while k < k_end:
             ja_k, jb = delayed_interval(k, m, ja, R)
-            fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja_k, jb, h, has_b, xn, xd, ue)
+            fast_map(Phi, GamH, aff, s, x, ra, rb, ja_k, jb, has_b, xn)
             # the tests, written out: an inlined piece's array arguments would be reference-counted on every pass
-            if fst[F_KNEXT] < (k - m + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
+            if fst[F_KNEXT] < (k - m + 1) * h:
+                break
+            u0 = ra[jb, RV]
+            u1 = rb[jb, RV]
+            ge0 = g0[s, 0] + _gdot(G, s, 0, xn)
+            gde0 = Gc[s, 0] + GB[s, 0, 0] * u0 + GB[s, 0, 1] * u1 + _gdot(GA, s, 0, xn)
+            if ge0 >= 0.0 or graze(gs0, ge0, gds0, gde0, h):
+                break
+            ge1 = g0[s, 1] + _gdot(G, s, 1, xn)
+            gde1 = Gc[s, 1] + GB[s, 1, 0] * u0 + GB[s, 1, 1] * u1 + _gdot(GA, s, 1, xn)
+            if ge1 >= 0.0 or graze(gs1, ge1, gds1, gde1, h):
                 break
             jn = k + 1 - m
             jr = jb if jn > 0 else (0 if jn == 0 else R)
@@ -893,25 +965,27 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
                 break
             if not (abs(xn[0]) <= bound and abs(xn[1]) <= bound):
                 break
+            wl1 = c[s, 1] + B[s, 1, 0] * u0 + B[s, 1, 1] * u1 + _gdot(A, s, 1, xn)  # the slope of wl at the end
             t1 = tk + h
             t0 = fst[F_TPREV]
             H = t1 - t0
             m0 = H * fst[F_DYPREV]
-            m1 = H * xd[1]
+            m1 = H * wl1
             if not (H > 0.0 and is_quiet(fst[F_YPREV], xn[1], m0, m1, r0)):
                 split = True
                 break
             add_quiet(acc, t0, t1, H, fst[F_YPREV], xn[1], m0, m1, r0)
-            # commit_step, written out for the same reason
-            push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
+            du0 = ra[jb, RFL] / h
+            du1 = rb[jb, RFL] / h
+            push_quiet(ra, w, Ca, Dar, CaA, CaB, Cac, CaAA, CaAB, CaAc, s, xn, u0, u1, du0, du1, h)
             if has_b:
-                push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
+                push_quiet(rb, w, Cb, Dbr, CbA, CbB, Cbc, CbAA, CbAB, CbAc, s, xn, u0, u1, du0, du1, h)
             for q in range(NX):
-                xdR[q] = xd[q]
                 x[q] = xn[q]
             fst[F_TPREV] = t1
             fst[F_YPREV] = xn[1]
-            fst[F_DYPREV] = xdR[1]
+            fst[F_DYPREV] = wl1
+            gs0, gds0, gs1, gds1 = ge0, gde0, ge1, gde1
             if keep:
                 _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
                         rb[jr, RV] if jn >= 0 else 0.0, Tc, h)
@@ -923,13 +997,26 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
             break
         ja, jb = delayed_interval(k, m, ja, R)
         if split:  # a quiet step but for its metric piece (t1 its end): the piece split at its levels, the rest as above
-            accumulate(acc, fst[F_TPREV], t1, fst[F_YPREV], xn[1], fst[F_DYPREV], xd[1], r0)
-            commit_step(ra, rb, w, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, s, x, xn, xd, xdR, ue, fst, t1, h, has_b)
+            accumulate(acc, fst[F_TPREV], t1, fst[F_YPREV], xn[1], fst[F_DYPREV], wl1, r0)
+            du0 = ra[jb, RFL] / h
+            du1 = rb[jb, RFL] / h
+            push_quiet(ra, w, Ca, Dar, CaA, CaB, Cac, CaAA, CaAB, CaAc, s, xn, u0, u1, du0, du1, h)
+            if has_b:
+                push_quiet(rb, w, Cb, Dbr, CbA, CbB, Cbc, CbAA, CbAB, CbAc, s, xn, u0, u1, du0, du1, h)
+            for q in range(NX):
+                x[q] = xn[q]
+            fst[F_TPREV] = t1
+            fst[F_YPREV] = xn[1]
+            fst[F_DYPREV] = wl1
+            _deriv(A, B, c, s, x, u0, u1, xdR)  # the next entry's guard slopes start from it
             if keep:
                 _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
                         rb[right_limit_entry(k, m, jb, R), RV] if k + 1 >= m else 0.0, Tc, h)
-        elif not full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja, jb, w):
-            break
+        else:
+            if k > k_entry:  # quiet steps kept no slope: the one right of this step's start, for the full step
+                _deriv(A, B, c, s, x, ra[ja, RV], rb[ja, RV], xdR)
+            if not full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja, jb, w):
+                break
         w = w + 1 if w + 1 < R else 0
         if k >= m:
             ja = jb
