@@ -13,9 +13,11 @@ and 40 gain sets within +-30 % of them):
    of steps are quiet) and, from it, what a full step costs on average;
 3. the pieces of a slow step alone, per mode slot (Taylor series, switch
    search, advance), with their Taylor degree;
-4. what numba charges to pass arrays into a compiled function, the overhead
-   every full step pays for the about 50 arrays it touches: ten arrays as
-   arguments, the same ten taken from a NamedTuple, one 2-D array holding them.
+4. what numba charges to pass arrays into a compiled function: ten arrays as
+   arguments, the same ten taken from a NamedTuple, one 2-D array holding
+   them, and the NamedTuple again in a function compiled without numba's
+   memory manager (``_nrt=False``, as the kernel is): the reference counts that
+   made a full step cost 3.5 us instead of 2.0 us.
 
 Writes ``bench/results/kernel.csv`` and prints a Markdown table.
 """
@@ -23,7 +25,6 @@ Writes ``bench/results/kernel.csv`` and prints a Markdown table.
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -34,14 +35,16 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
 
-import study  # noqa: E402
 from bench_simulate import FLOPS_PER_STEP, HORIZON, VARIANT, timeit  # noqa: E402
+
+import study  # noqa: E402
 from study import kernel  # noqa: E402
 from study.accumulator import N_ACC  # noqa: E402
 from study.engine import kernel_inputs, new_record  # noqa: E402
 from study.scenario import Scenario  # noqa: E402
 
 jit = nb.njit(fastmath={"reassoc", "contract"}, error_model="numpy")
+jit_free = nb.njit(fastmath={"reassoc", "contract"}, error_model="numpy", _nrt=False)  # as study.kernel
 N_CALLS = 200_000
 
 
@@ -112,7 +115,7 @@ def slow_pieces(M, h):
                                 ("switch search", _locate_loop, (M, s, X, K, coef)),
                                 ("advance", _advance_loop, (X, K, z, out))):
             fn(*args, 10)
-            t, _ = timeit(lambda: fn(*args, N_CALLS), repeat=3)
+            t, _ = timeit(lambda fn=fn, args=args: fn(*args, N_CALLS), repeat=3)
             rows.append({"what": f"slot {s} (mode {s - 1}), degree {K}: {piece}", "value": t / N_CALLS * 1e9,
                          "unit": "ns"})
     return rows
@@ -171,6 +174,22 @@ def _calls_tuple(t, n):
     return s
 
 
+_body_args_free = jit_free(_body_args.py_func)
+
+
+@jit_free
+def _body_tuple_free(t, k):
+    return _body_args_free(t.a0, t.a1, t.a2, t.a3, t.a4, t.a5, t.a6, t.a7, t.a8, t.a9, k)
+
+
+@jit_free
+def _calls_tuple_free(t, n):
+    s = 0.0
+    for k in range(n):
+        s += _body_tuple_free(t, k)
+    return s
+
+
 @jit
 def _calls_one(a, n):
     s = 0.0
@@ -185,9 +204,10 @@ def call_overhead():
     a = np.stack(list(t))
     rows = []
     for what, fn, arg in (("ten arrays as arguments", _calls_args, t), ("ten arrays in a NamedTuple", _calls_tuple, t),
-                          ("one 2-D array", _calls_one, a)):
+                          ("one 2-D array", _calls_one, a),
+                          ("ten arrays in a NamedTuple, without numba's memory manager", _calls_tuple_free, t)):
         fn(arg, 10)
-        dt, _ = timeit(lambda: fn(arg, N_CALLS * 5), repeat=3)
+        dt, _ = timeit(lambda fn=fn, arg=arg: fn(arg, N_CALLS * 5), repeat=3)
         rows.append({"what": f"call of a compiled function, {what}", "value": dt / (N_CALLS * 5) * 1e9, "unit": "ns"})
     return rows
 

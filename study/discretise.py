@@ -11,7 +11,7 @@ extra states turns each mode into an autonomous linear system
 whose exact step map ``exp(M h)`` (``scipy.linalg.expm``) is computed once per
 model, backlash reading, step and amplitude ``r0``. Steps that contain a mode
 switch use the Taylor series of ``exp(M s)`` at arbitrary ``s <= h`` (degree
-chosen per mode for a truncation error below 1e-17), both for the state and
+chosen per mode for a truncation error below ``TAYLOR_TOL``), both for the state and
 for the switching functions, so every switch is located inside its step.
 
 The two contact modes share their matrices (they differ in the constant term
@@ -35,6 +35,7 @@ from .plant import N_STATES, mode_matrices
 NC = 6  # quintic: coefficients per delayed signal
 N_AUG = N_STATES + 2 * NC + 1  # state, two quintic inputs, constant
 MAX_GUARDS = 2
+TAYLOR_TOL = 1e-13  # series truncation, relative to exp(M h): far inside the 1e-6 contract (bench/bench_kernel.py)
 
 
 def _hermite5() -> np.ndarray:
@@ -96,7 +97,7 @@ def delay_steps(Td: float, h: float) -> int:
 
 
 def _taylor_degree(Mh: np.ndarray, E: np.ndarray) -> int:
-    """Degree after which every term of the series of exp(M h) is below 1e-17 of exp(M h).
+    """Degree after which every term of the series of exp(M h) is below ``TAYLOR_TOL`` of exp(M h).
 
     Measured on the actual terms: a norm bound would be very pessimistic here
     (the stiffness entries k/Jm dwarf the loop's eigenvalues).
@@ -105,7 +106,7 @@ def _taylor_degree(Mh: np.ndarray, E: np.ndarray) -> int:
     term = np.eye(Mh.shape[0])
     for k in range(1, 120):
         term = term @ Mh / k
-        if float(np.abs(term).max()) < 1e-17 * scale:
+        if float(np.abs(term).max()) < TAYLOR_TOL * scale:
             return k + 2
     raise StudyError("the step h is too large for the Taylor series of the mode maps; reduce [numerics] h")
 

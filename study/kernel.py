@@ -10,27 +10,34 @@ The arrays come in three typed structures (NamedTuples, built by :mod:`study.eng
 * :class:`Settings`: the step ``h``, the delay ``m`` in steps, the horizon, the
   divergence bound and the chatter cap.
 
-:func:`run_lane` unpacks them once and advances one gain set step by step:
+The kernel is compiled without numba's memory manager (``_nrt=False``; only
+:func:`new_lane` allocates): with it, every array that a piece took from a
+structure, or that was passed under a condition, cost an atomic reference
+count, and a full step touches about 60 arrays (measured: 3.5 us a full step
+with them, 2.0 us without; ``bench/bench_kernel.py``). So the pieces may take
+the structures freely.
 
-1. :func:`fast_step`: the exact map ``x+ = Phi x + GamH U + aff`` of the mode,
-   the slope at the step's end, and :func:`guard_test`, which asks whether the
-   step may hold a switch (end past a guard, or the guard's Hermite cubic
-   touching zero inside it);
-2. :func:`slow_step`, for such steps and for those whose delayed interval holds
-   a past switch: the state's Taylor series in the step (:func:`series`), the
-   switch located on the guard's polynomial (:func:`locate_switch`), the switch
-   itself (:func:`take_switch`), the rest of the step in the new mode;
-3. :func:`push_register`: values, one-sided slopes and curvatures of the delayed
-   signals into the shift register, a ring of ``m + 2`` entries, so that memory
-   does not grow with the horizon;
-4. :func:`close_step`: the metric piece of ``wl`` (:func:`study.accumulator.accumulate`)
-   and the divergence test.
+:func:`run_lane` advances one gain set step by step, in two loops:
 
-Why one gain set at a time and plain array arguments: measured here, numba
-reference-counts every array taken from a structure inside a loop (about a
-microsecond a step when the pieces took the structures), and SIMD loops over 40
-to 64 gain sets as lanes ran 2-3 times slower than this scalar form (loop
-set-up and failed vectorisation at that width; see the README).
+1. the quiet loop: :func:`fast_map`, the exact map ``x+ = Phi x + GamH U + aff``
+   of the mode; from the end state alone (rows of :class:`Maps` and
+   :class:`Rows`) the guards' values and slopes, the slope of ``wl`` and the
+   register entry (:func:`push_quiet`); the guards' Hermite cubic test
+   (:func:`graze`); the metric piece (:func:`study.accumulator.add_quiet`);
+2. :func:`full_step` for the other steps: :func:`fast_step` and
+   :func:`guard_test`, and :func:`slow_step` where the step may hold a switch
+   or its delayed interval holds a past one: the state's Taylor series in the
+   step (:func:`series`), the switch located on the guard's polynomial
+   (:func:`locate_switch`), the switch itself (:func:`take_switch`), the rest of
+   the step in the new mode; :func:`push_register` and the right limits where
+   the delayed signals kink; :func:`close_step`, the metric piece and the
+   divergence test.
+
+The register of the delayed signals (values, one-sided slopes and curvatures)
+is a ring of ``m + 2`` entries, so that memory does not grow with the horizon.
+One gain set at a time: SIMD loops over 40 to 64 gain sets as lanes ran 2-3
+times slower than this scalar form (loop set-up and failed vectorisation at
+that width; see the README).
 """
 
 from __future__ import annotations
@@ -222,7 +229,7 @@ def _copy(src, dst, n):
 
 @jit_step
 def _sdot(R, s, x):
-    """Row s of a per-slot matrix R (n_slots, 6) times x; no row view, which would cost a reference count."""
+    """Row s of a per-slot matrix R (n_slots, 6) times x."""
     v = 0.0
     for j in range(NX):
         v += R[s, j] * x[j]
@@ -499,7 +506,7 @@ def series(A, B, c, K, s, z, h, X):
     (``exp(M h sigma) z`` of :mod:`study.discretise`), by its recurrence
     ``(k + 1) X[k+1] = h (A X[k] + B U[k] + c [k = 0])`` with ``U[k]`` the inputs'
     quintic coefficients in z: ``36 K`` multiply-adds, the rows of the augmented
-    map are never formed. Degree ``K[s]``: every term below 1e-17 over a whole step.
+    map are never formed. Degree ``K[s]``: every term below ``discretise.TAYLOR_TOL`` over a whole step.
     """
     Ks = K[s]
     for i in range(NX):
@@ -539,26 +546,24 @@ def advance(X, K, z, delta, out):
 
 
 @jit_step
-def _stays_negative(coef, K, rem, cmax):
-    """A cheap proof that the guard's polynomial stays below zero on [0, rem], so it needs no search.
+def _stays_negative(coef, K, lo, hi, cmax):
+    """A cheap proof that the guard's polynomial stays below zero on [lo, hi], so it needs no search.
 
-    For ``0 <= x <= rem``: ``p(x) = c0 + x (c1 + sum_k c_k x^(k-1)) <= c0 + x s`` with
-    ``s = c1 + sum_k max(c_k, 0) rem^(k-1)``. Most guards of a slow step pass it (the far
-    side of the gap, a guard just left): the search (:func:`_first_crossing`, 18
-    evaluations of the polynomial) is then skipped, with the same result. The margin
-    keeps the proof clear of the search's rounding.
+    For ``0 <= x <= hi``: ``p(x) = c0 + x (c1 + sum_k c_k x^(k-1)) <= c0 + x s`` with
+    ``s = c1 + sum_k max(c_k, 0) hi^(k-1)``, whose largest value on [lo, hi] is at
+    ``lo`` when ``s < 0`` (a guard that starts at zero and moves away, as right
+    after its switch) and at ``hi`` otherwise. Many guards of a slow step pass it
+    (the far side of the gap): the search (:func:`_first_crossing`, 18
+    evaluations of the polynomial) is then skipped, with the same result. The
+    margin keeps the proof clear of the search's rounding.
     """
-    c0 = coef[0]
-    margin = 1e-12 * cmax
-    if c0 >= -margin:
-        return False
     sl = coef[1]
     r = 1.0
     for k in range(2, K + 1):
-        r *= rem
+        r *= hi
         if coef[k] > 0.0:
             sl += coef[k] * r
-    return c0 + rem * max(sl, 0.0) < -margin
+    return coef[0] + (lo if sl < 0.0 else hi) * sl < -1e-12 * cmax
 
 
 @jit_step
@@ -576,12 +581,13 @@ def locate_switch(G, g0, ng, s, X, K, rem, coef):
             cmax = max(cmax, abs(v))
         # the guard's effective degree on [0, 1]: drop negligible high terms
         Ke = K
-        while Ke > 3 and abs(coef[Ke]) <= 1e-18 * cmax:
+        while Ke > 3 and abs(coef[Ke]) <= 1e-14 * cmax:  # far below discretise.TAYLOR_TOL
             Ke -= 1
-        if _stays_negative(coef, Ke, rem, cmax):
-            continue
         # a guard starts at zero right after a switch: look just past it
-        xr = _first_crossing(coef, Ke, rem, 1e-9 * rem)
+        eps = 1e-9 * rem
+        if _stays_negative(coef, Ke, eps, rem, cmax):
+            continue
+        xr = _first_crossing(coef, Ke, rem, eps)
         if xr >= 0.0 and (best < 0.0 or xr < best):
             best = xr
             bgi = gi
@@ -714,7 +720,7 @@ def push_register(r, w, C, D, CA, CB, s, xn, xd, du0, du1, h):
     """Grid point ``w`` of one delayed signal's register: value, slope and curvature (left = right)."""
     f = h * _dot(C, xd)
     sv = CB[s, 0] * du0 + CB[s, 1] * du1
-    for j in range(NX):  # no row view CA[s]: a view in the step loop costs a reference count
+    for j in range(NX):
         sv += CA[s, j] * xd[j]
     sv *= h * h
     r[w, RV] = D + _dot(C, xn)
@@ -900,26 +906,21 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
 
     Two loops. The inner one runs the quiet steps (no switch possible in the step
     or its delayed interval, smooth delayed signals at its end, no load step,
-    bounded state, a quiet metric piece): :func:`fast_map`, and from the end
-    state alone, by the rows of :class:`Maps` and :class:`Rows`, the guards'
-    values and slopes, the slope of ``wl`` and the register entry
-    (:func:`push_quiet`); the guards' values and slopes at a step's start are
-    those at the last one's end. No call on any path, because a rare call in the
-    step loop (the metric split, the slow step) cost every step spilled registers
-    and reloaded arrays (measured: 20-40 % of the run). It stops, before writing
-    anything, at the first step that is not quiet; the outer loop adds that
-    step's split metric piece (:func:`study.accumulator.accumulate`) or runs it
-    as a :func:`full_step`, and resumes. Every array is unpacked here, once:
-    taken from a structure inside a loop, it would be reference-counted on
-    every pass.
+    bounded state, a quiet metric piece) with no call on any path: a rare call
+    in the step loop (the metric split, the slow step) cost every step spilled
+    registers and reloaded arrays (measured: 20-40 % of the run). It stops,
+    before writing anything, at the first step that is not quiet; the outer
+    loop adds that step's split metric piece
+    (:func:`study.accumulator.accumulate`) or runs it as a :func:`full_step`,
+    and resumes.
     """
-    Phi, GamH, aff, A, B, c, G, g0, ng = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0, M.ng
+    Phi, GamH, aff, A, B, c, G, g0 = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0
     GA, GB, Gc = M.GA, M.GB, M.Gc
     Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB = Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], Rw.CaA[i], Rw.CbA[i], Rw.CaB[i], \
         Rw.CbB[i]
     Cac, Cbc, CaAA, CbAA, CaAB, CbAB, CaAc, CbAc = Rw.Cac[i], Rw.Cbc[i], Rw.CaAA[i], Rw.CbAA[i], Rw.CaAB[i], \
         Rw.CbAB[i], Rw.CaAc[i], Rw.CbAc[i]
-    x, xn, xd, xdR, ra, rb, ist, fst = lane.x, lane.xn, lane.xd, lane.xdR, lane.ra, lane.rb, lane.ist, lane.fst
+    x, xn, xdR, ra, rb, ist, fst = lane.x, lane.xn, lane.xdR, lane.ra, lane.rb, lane.ist, lane.fst
     Ts0, Ts_row = M.Ts0, M.Ts_row
     rt, rx, rmode, rTs, rTm, ru = rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u
     h, m, has_b, r0, bound, Tc, k_load = S.h, S.m, S.has_b, S.r0, S.bound, S.Tc, S.k_load
@@ -946,7 +947,6 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
         while k < k_end:
             ja_k, jb = delayed_interval(k, m, ja, R)
             fast_map(Phi, GamH, aff, s, x, ra, rb, ja_k, jb, has_b, xn)
-            # the tests, written out: an inlined piece's array arguments would be reference-counted on every pass
             if fst[F_KNEXT] < (k - m + 1) * h:
                 break
             u0 = ra[jb, RV]
