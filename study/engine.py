@@ -122,14 +122,14 @@ def _rows(scenario, p, D, G) -> kernel.Rows:
     gets the delayed signals' slopes and curvatures from the new state directly.
     """
     Ca, Da, Cb, Db, _ = controller_rows(scenario.dynamics, scenario.variant, p, G)
-    rows = {}
-    for name, C in (("a", Ca), ("b", Cb)):
-        CA = np.einsum("nj,sji->nsi", C, D.A)  # C A[s]
-        rows[name] = (CA, np.einsum("nj,sjk->nsk", C, D.B), np.einsum("nj,sj->ns", C, D.c),
-                      np.einsum("nsj,sji->nsi", CA, D.A), np.einsum("nsj,sjk->nsk", CA, D.B),
-                      np.einsum("nsj,sj->ns", CA, D.c))
+    n = G.shape[0]
+    C = np.concatenate([Ca, Cb])  # a's rows, then b's: one product each for both signals
+    CA = np.einsum("nj,sji->nsi", C, D.A)  # C A[s]
+    derived = (CA, np.einsum("nj,sjk->nsk", C, D.B), C @ D.c.T, np.einsum("nsj,sji->nsi", CA, D.A),
+               np.einsum("nsj,sjk->nsk", CA, D.B), np.einsum("nsj,sj->ns", CA, D.c))
     r0 = scenario.r0
-    (CaA, CaB, Cac, CaAA, CaAB, CaAc), (CbA, CbB, Cbc, CbAA, CbAB, CbAc) = rows["a"], rows["b"]
+    (CaA, CaB, Cac, CaAA, CaAB, CaAc), (CbA, CbB, Cbc, CbAA, CbAB, CbAc) = ([d[:n] for d in derived],
+                                                                          [d[n:] for d in derived])
     return kernel.Rows(*(np.ascontiguousarray(a) for a in (Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB, Cac, Cbc,
                                                            CaAA, CbAA, CaAB, CbAB, CaAc, CbAc)))
 

@@ -937,6 +937,9 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
         gds0 = _gdot(G, s, 0, xdR)
         gs1 = g0[s, 1] + _gdot(G, s, 1, x)
         gds1 = _gdot(G, s, 1, xdR)
+        two_guards = M.ng[s] > 1  # the contact slots have one: the gap's second guard costs them nothing
+        ge1 = -1.0
+        gde1 = 0.0
         # the grid time carried from step to step: multiplied next to the sum, LLVM would fuse k h into
         # t1 = k h + h (one rounding, not the full step's two) and change the bits
         tk = k * h
@@ -955,10 +958,11 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
             gde0 = Gc[s, 0] + GB[s, 0, 0] * u0 + GB[s, 0, 1] * u1 + _gdot(GA, s, 0, xn)
             if ge0 >= 0.0 or graze(gs0, ge0, gds0, gde0, h):
                 break
-            ge1 = g0[s, 1] + _gdot(G, s, 1, xn)
-            gde1 = Gc[s, 1] + GB[s, 1, 0] * u0 + GB[s, 1, 1] * u1 + _gdot(GA, s, 1, xn)
-            if ge1 >= 0.0 or graze(gs1, ge1, gds1, gde1, h):
-                break
+            if two_guards:
+                ge1 = g0[s, 1] + _gdot(G, s, 1, xn)
+                gde1 = Gc[s, 1] + GB[s, 1, 0] * u0 + GB[s, 1, 1] * u1 + _gdot(GA, s, 1, xn)
+                if ge1 >= 0.0 or graze(gs1, ge1, gds1, gde1, h):
+                    break
             jn = k + 1 - m
             jr = jb if jn > 0 else (0 if jn == 0 else R)
             if k + 1 == k_load or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
