@@ -35,9 +35,11 @@ from study.atomic import atomic_write  # noqa: E402
 from study.engine import ExactEngine  # noqa: E402
 
 VARIANT, BM, HORIZON = "pi", "physical", 5.0
-# multiply-adds of one fast step of the exact map for pi (study/kernel.py): state map 6 x 12, slope 6 x 8,
-# register 3 x 6 + 2, one guard 4 x 6, metric quadrature about 24; two flops each
-FLOPS_PER_STEP = 2 * (72 + 48 + 20 + 24 + 24)
+# multiply-adds of one quiet step of the exact map for pi (study/kernel.py, run_lane's inner loop): the state map
+# 6 x 12; the contact guard's value 6 and slope 8; the slope of wl 8; the register entry 6 + 9 + 11; the metric
+# quadrature about 24 and its test 8. Two flops each. The same count is used for every engine's "GFlop/s", so
+# the column compares times, and "x flop limit" says how far each is from running today's work at SUSTAINED_FLOPS.
+FLOPS_PER_STEP = 2 * (72 + 6 + 8 + 8 + 26 + 24 + 8)
 SUSTAINED_FLOPS = 10e9  # a sustained SIMD rate of one core (the flop limit's convention of the issue)
 
 
