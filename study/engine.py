@@ -156,11 +156,7 @@ class ExactEngine:
         nsw = np.zeros(n, np.int64)
         lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
         rec = new_record(0, 0)
-        # one compiled call per gain set (about 10 us of dispatch): a compiled loop over them would hold its own
-        # copy of the kernel, which LLVM optimises apart from the one of a single gain set (measured: integrals
-        # 1e-16 apart, and only when loaded from numba's cache); this way a gain set gets the same bits alone
-        for i in range(n):
-            flags[i], nsw[i], _ = kernel.run_lane(M, S, Rw, i, lane, acc[i], rec)
+        kernel.run_population(M, S, Rw, lane, acc, flags, nsw, rec)
         return acc, flags, nsw
 
     @staticmethod
@@ -168,21 +164,24 @@ class ExactEngine:
         """One gain set (4,), with its trajectory at the grid and at every switch when ``trajectory``."""
         M, S, Rw = kernel_inputs(model, scenario, gains[None, :])
         lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
+        flags, nsw = np.zeros(1, np.int64), np.zeros(1, np.int64)
         if not trajectory:
-            acc = np.zeros(N_ACC)
-            flags, nsw, _ = kernel.run_lane(M, S, Rw, 0, lane, acc, new_record(0, 0))
-            return Trace(acc, int(flags), int(nsw))
+            acc = np.zeros((1, N_ACC))
+            kernel.run_population(M, S, Rw, lane, acc, flags, nsw, new_record(0, 0))
+            return Trace(acc[0], int(flags[0]), int(nsw[0]))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
             raise StudyError(f"a trajectory of {S.n_steps:.3g} steps is above the limit of {MAX_TRAJECTORY_POINTS:.0e} "
                              "points; shorten --horizon, or ask for the metrics only (--json without --csv/--plot)")
         extra = 2 * S.n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
         while True:
             rec = new_record(S.n_steps + 1 + extra, extra)
-            acc = np.zeros(N_ACC)
-            flags, nsw, nrec = kernel.run_lane(M, S, Rw, 0, lane, acc, rec)
+            acc = np.zeros((1, N_ACC))
+            nrec = kernel.run_population(M, S, Rw, lane, acc, flags, nsw, rec)
+            flags, nsw, acc = flags[0], nsw[0], acc[0]
             if not (flags & TRUNCATED or nsw > extra) or extra > 10**8:
                 break
             extra *= 8
+            flags, nsw = np.zeros(1, np.int64), np.zeros(1, np.int64)
         ns = min(int(nsw), extra)
         signals = {"t": rec.t[:nrec].copy(), "x": rec.x[:nrec].copy(), "mode": rec.mode[:nrec].copy(),
                    "Ts": rec.Ts[:nrec].copy(), "Tm": rec.Tm[:nrec].copy(), "u": rec.u[:nrec].copy()}

@@ -1027,3 +1027,19 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
         k += 1
     acc[I_EEND] = r0 - x[1]
     return ist[S_FLAGS], ist[S_NSW], ist[S_NREC]
+
+
+@jit
+def run_population(M, S, Rw, lane, acc, flags, nsw, rec):
+    """Every gain set of ``Rw`` in turn (:func:`run_lane`) into ``acc[i]``, ``flags[i]``, ``nsw[i]``; returns the
+    last one's record count (a trajectory is kept for one gain set only).
+
+    A single gain set goes through here too: this function's copy of
+    :func:`run_lane` is the only one, so a gain set gets the same bits alone or
+    in a population. One compiled call instead of one per gain set saves the
+    dispatch of the structures' ~60 arrays (about 14 us a gain set).
+    """
+    nrec = 0
+    for i in range(acc.shape[0]):
+        flags[i], nsw[i], nrec = run_lane(M, S, Rw, i, lane, acc[i], rec)
+    return nrec
