@@ -59,6 +59,7 @@ from .accumulator import (
     acc_init,
     accumulate,
     add_quiet,
+    add_split,
     herm,
     is_quiet,
     mark_load_step,
@@ -906,13 +907,12 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
 
     Two loops. The inner one runs the quiet steps (no switch possible in the step
     or its delayed interval, smooth delayed signals at its end, no load step,
-    bounded state, a quiet metric piece) with no call on any path: a rare call
-    in the step loop (the metric split, the slow step) cost every step spilled
-    registers and reloaded arrays (measured: 20-40 % of the run). It stops,
-    before writing anything, at the first step that is not quiet; the outer
-    loop adds that step's split metric piece
-    (:func:`study.accumulator.accumulate`) or runs it as a :func:`full_step`,
-    and resumes.
+    bounded state), a metric piece that must be split at its levels included
+    (:func:`study.accumulator.add_split`, a rare call, which costs the other
+    steps nothing since the kernel runs without numba's memory manager; with it,
+    the same call slowed every step by 35-40 %). It stops, before writing
+    anything, at the first step that needs more; the outer loop runs that one
+    as a :func:`full_step` and resumes.
     """
     Phi, GamH, aff, A, B, c, G, g0 = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0
     GA, GB, Gc = M.GA, M.GB, M.Gc
@@ -945,8 +945,6 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
         tk = k * h
         t1 = tk
         k_entry = k
-        split = False
-        u0 = u1 = wl1 = 0.0
         while k < k_end:
             ja_k, jb = delayed_interval(k, m, ja, R)
             fast_map(Phi, GamH, aff, s, x, ra, rb, ja_k, jb, has_b, xn)
@@ -975,10 +973,10 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
             H = t1 - t0
             m0 = H * fst[F_DYPREV]
             m1 = H * wl1
-            if not (H > 0.0 and is_quiet(fst[F_YPREV], xn[1], m0, m1, r0)):
-                split = True
-                break
-            add_quiet(acc, t0, t1, H, fst[F_YPREV], xn[1], m0, m1, r0)
+            if is_quiet(fst[F_YPREV], xn[1], m0, m1, r0):
+                add_quiet(acc, t0, t1, H, fst[F_YPREV], xn[1], m0, m1, r0)
+            elif H > 0.0:  # split at its levels and extrema (about 120 steps of 5000 with backlash)
+                add_split(acc, t0, H, fst[F_YPREV], xn[1], m0, m1, r0)
             du0 = ra[jb, RFL] / h
             du1 = rb[jb, RFL] / h
             push_quiet(ra, w, Ca, Dar, CaA, CaB, Cac, CaAA, CaAB, CaAc, s, xn, u0, u1, du0, du1, h)
@@ -997,30 +995,11 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
             ja = jb if k >= m else ja_k
             k += 1
             tk = k * h
-        if k >= S.n_steps:
-            break
         ja, jb = delayed_interval(k, m, ja, R)
-        if split:  # a quiet step but for its metric piece (t1 its end): the piece split at its levels, the rest as above
-            accumulate(acc, fst[F_TPREV], t1, fst[F_YPREV], xn[1], fst[F_DYPREV], wl1, r0)
-            du0 = ra[jb, RFL] / h
-            du1 = rb[jb, RFL] / h
-            push_quiet(ra, w, Ca, Dar, CaA, CaB, Cac, CaAA, CaAB, CaAc, s, xn, u0, u1, du0, du1, h)
-            if has_b:
-                push_quiet(rb, w, Cb, Dbr, CbA, CbB, Cbc, CbAA, CbAB, CbAc, s, xn, u0, u1, du0, du1, h)
-            for q in range(NX):
-                x[q] = xn[q]
-            fst[F_TPREV] = t1
-            fst[F_YPREV] = xn[1]
-            fst[F_DYPREV] = wl1
-            _deriv(A, B, c, s, x, u0, u1, xdR)  # the next entry's guard slopes start from it
-            if keep:
-                _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
-                        rb[right_limit_entry(k, m, jb, R), RV] if k + 1 >= m else 0.0, Tc, h)
-        else:
-            if k > k_entry:  # quiet steps kept no slope: the one right of this step's start, for the full step
-                _deriv(A, B, c, s, x, ra[ja, RV], rb[ja, RV], xdR)
-            if not full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja, jb, w):
-                break
+        if k > k_entry:  # quiet steps kept no slope: the one right of this step's start, for the full step
+            _deriv(A, B, c, s, x, ra[ja, RV], rb[ja, RV], xdR)
+        if not full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja, jb, w):
+            break
         w = w + 1 if w + 1 < R else 0
         if k >= m:
             ja = jb
