@@ -115,7 +115,7 @@ def main():
         ("before issue 8: population of 1000, per simulation", t_v1_1000 / 1000, None, t_v1_1000 / 1000),
         ("exact: simulate(), metrics only (incl. Python)", t_json, err, t_v1),
         ("exact: simulate(), trajectory kept (incl. Python)", t_traj, abs(r_traj.metrics["itae"] / itae_ref - 1), t_v1),
-        ("exact: kernel alone, one gain set", t_kern, abs(acc[0, I_ITAE] / itae_ref - 1), t_v1),
+        ("exact: run_many(), one gain set, with its set-up", t_kern, abs(acc[0, I_ITAE] / itae_ref - 1), t_v1),
         ("exact: evaluate() on 40 gain sets, per simulation", t_40 / 40, err40, t_v1_40 / 40),
         ("exact: evaluate() on 1000 gain sets, per simulation", t_1000 / 1000, None, t_v1_1000 / 1000),
     ]
