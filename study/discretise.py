@@ -3,7 +3,7 @@
 Within one step of length ``h`` the two delayed signals ``U = (a, b)`` are
 known from the past (the delay ``Td = m h`` is a whole number of steps): each
 is the quintic Hermite interpolant of its stored values, one-sided slopes and
-curvatures at the ends of the delayed interval. Writing the cubic's moving Taylor coefficients as
+curvatures at the ends of the delayed interval. Writing the quintics' moving Taylor coefficients as
 extra states turns each mode into an autonomous linear system
 
     dz/dt = M z,   z = (x, d_a[0..5], d_b[0..5], 1),

@@ -121,7 +121,7 @@ def _rows(scenario, p, D, G) -> kernel.Rows:
     ``CaA x' = CaAA x + CaAB u + CaAc`` (the same for b), so that the quiet step
     gets the delayed signals' slopes and curvatures from the new state directly.
     """
-    Ca, Da, Cb, Db, _ = controller_rows(scenario.dynamics, scenario.variant, p, G)
+    Ca, Da, Cb, Db = controller_rows(scenario.dynamics, scenario.variant, p, G)
     n = G.shape[0]
     C = np.concatenate([Ca, Cb])  # a's rows, then b's: one product each for both signals
     CA = np.einsum("nj,sji->nsi", C, D.A)  # C A[s]

@@ -49,7 +49,7 @@ def _rows(backlash_model: str, mode: int, plant, variant: str, gains):
     """``A, B, C`` of one mode on :data:`KEEP`, with ``C`` (2, n) the rows of the delayed signals ``(a, b)``."""
     p = param_vector(plant, 0.0)
     mm = mode_matrices(backlash_model, variant, p)[mode]
-    Ca, _Da, Cb, _Db, _ = controller_rows(backlash_model, variant, p, np.asarray(gains, float)[None, :])
+    Ca, _Da, Cb, _Db = controller_rows(backlash_model, variant, p, np.asarray(gains, float)[None, :])
     return mm.A[np.ix_(KEEP, KEEP)], mm.B[KEEP], np.vstack([Ca[0][KEEP], Cb[0][KEEP]])
 
 

@@ -27,7 +27,7 @@ _KEEP = [0, 1, 2, 4, 5]  # wm, wl, theta_d, xi, q (theta_b is constant in contac
 def _contact(plant, variant, gains):
     p = param_vector(plant, 0.0)
     mm = mode_matrices("none", variant, p)[1]
-    Ca, Da, Cb, Db, _ = controller_rows("none", variant, p, np.asarray(gains, float)[None, :])
+    Ca, Da, Cb, Db = controller_rows("none", variant, p, np.asarray(gains, float)[None, :])
     A = mm.A[np.ix_(_KEEP, _KEEP)]
     B = mm.B[_KEEP]
     e = mm.e[_KEEP]
@@ -106,7 +106,7 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
     G = np.atleast_2d(np.asarray(gains, dtype=float))
     p = param_vector(plant, 0.0)
     mm = mode_matrices("none", variant, p)[1]
-    Ca, _Da, Cb, _Db, _ = controller_rows("none", variant, p, G)
+    Ca, _Da, Cb, _Db = controller_rows("none", variant, p, G)
     A, B = mm.A[np.ix_(_KEEP, _KEEP)], mm.B[_KEEP]
     Ca, Cb = Ca[:, _KEEP], Cb[:, _KEEP]
     Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)

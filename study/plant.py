@@ -219,7 +219,7 @@ def _matrix_functions(backlash_model: str, variant: str):
         [L.p, L.gains],
         [
             ca.jacobian(L.a, L.x), ca.jacobian(L.a, L.r),
-            ca.jacobian(L.b, L.x), ca.jacobian(L.b, L.r), L.kd,
+            ca.jacobian(L.b, L.x), ca.jacobian(L.b, L.r),
         ],
     )
     return funcs, ctrl
@@ -254,11 +254,11 @@ def _ctrl_map(backlash_model: str, variant: str, n: int):
 def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.ndarray):
     """Rows of the delayed signals for gain sets ``gains`` (shape (n, 4)).
 
-    Returns ``Ca, Da, Cb, Db, kd`` with ``a = Ca @ x + Da * r`` and
-    ``b = Cb @ x + Db * r``; shapes (n, 6), (n,), (n, 6), (n,), (n,).
+    Returns ``Ca, Da, Cb, Db`` with ``a = Ca @ x + Da * r`` and
+    ``b = Cb @ x + Db * r``; shapes (n, 6), (n,), (n, 6), (n,).
     """
     gains = np.atleast_2d(np.asarray(gains, dtype=float))
     n = gains.shape[0]
     fm = _ctrl_map(backlash_model, variant, n)
-    Ca, Da, Cb, Db, kd = (np.array(v, dtype=float) for v in fm(p, gains.T))
-    return Ca.reshape(n, N_STATES), Da.ravel(), Cb.reshape(n, N_STATES), Db.ravel(), kd.ravel()
+    Ca, Da, Cb, Db = (v.full() for v in fm(p, gains.T))
+    return Ca.reshape(n, N_STATES), Da.ravel(), Cb.reshape(n, N_STATES), Db.ravel()

@@ -83,7 +83,7 @@ def _det_contact_over_play(plant, variant, gains, w):
     out = []
     for bm, mode in (("none", 1), ("deadzone", 0)):
         mm = mode_matrices(bm, variant, p)[mode]
-        Ca, _, Cb, _, _ = controller_rows(bm, variant, p, np.asarray(gains, float)[None, :])
+        Ca, _, Cb, _ = controller_rows(bm, variant, p, np.asarray(gains, float)[None, :])
         A, B, C = mm.A[np.ix_(keep, keep)], mm.B[keep], np.vstack([Ca[0][keep], Cb[0][keep]])
         out.append(np.array([np.linalg.det(1j * x * np.eye(5) - A - np.exp(-1j * x * plant.Td) * B @ C) for x in w]))
     return out[0] / out[1]

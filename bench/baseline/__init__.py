@@ -23,7 +23,7 @@ def evaluate_v1(model, variant, G, backlash_model, alpha, horizon, r0=1.0):
     dyn = backlash_model if alpha > 0 else "none"
     D = discretise_v1.discretise(p, dyn, h, r0)
     n_steps = max(1, math.ceil(horizon / h - 1e-9))
-    Ca, Da, Cb, Db, _ = controller_rows(dyn, variant, p, G)
+    Ca, Da, Cb, Db = controller_rows(dyn, variant, p, G)
     n = G.shape[0]
     acc, flags, nsw = np.zeros((n, engine_v1.N_ACC)), np.zeros(n, np.int64), np.zeros(n, np.int64)
     engine_v1.run_population(
