@@ -1,12 +1,14 @@
 """The exact engine's compiled kernel, in named pieces.
 
-The arrays come in three typed structures (NamedTuples, built by :mod:`study.engine`):
+The arrays come in typed structures (NamedTuples, built by :mod:`study.engine`):
 
 * :class:`Maps`, shared by every gain set: the exact per-mode step maps of
   :mod:`study.discretise` (they do not depend on the gains), indexed by the
   mode slot ``mode + 1``;
 * :class:`Rows`, one row per gain set: the controller rows that map the state
-  to the two delayed signals ``a = Ca x + Da r0`` and ``b = Cb x + Db r0``;
+  to the two delayed signals ``a = Ca x + Da r0`` and ``b = Cb x + Db r0``,
+  and the rows of their slopes and curvatures; :class:`Gain` is one gain
+  set's row, what the pieces of a step take;
 * :class:`Settings`: the step ``h``, the delay ``m`` in steps, the horizon, the
   divergence bound and the chatter cap.
 
@@ -140,6 +142,27 @@ class Rows(NamedTuple):
     CbAc: np.ndarray
 
 
+class Gain(NamedTuple):
+    """One gain set's rows of :class:`Rows` (row i; ``Dar``, ``Dbr`` scalars): what the pieces of a step take."""
+
+    Ca: np.ndarray
+    Cb: np.ndarray
+    Dar: float
+    Dbr: float
+    CaA: np.ndarray
+    CbA: np.ndarray
+    CaB: np.ndarray
+    CbB: np.ndarray
+    Cac: np.ndarray
+    Cbc: np.ndarray
+    CaAA: np.ndarray
+    CbAA: np.ndarray
+    CaAB: np.ndarray
+    CbAB: np.ndarray
+    CaAc: np.ndarray
+    CbAc: np.ndarray
+
+
 class Settings(NamedTuple):
     h: float  # step, s
     m: int  # delay in steps, Td = m h
@@ -189,6 +212,13 @@ class Lane(NamedTuple):
     bp: np.ndarray  # breakpoints of the inputs in a step
     pdat: np.ndarray  # Hermite data of each input piece
     X: np.ndarray  # (K + 1, 6) the state's Taylor coefficients
+
+
+@jit_step
+def gain_rows(Rw, i):
+    """Gain set i of ``Rw`` as a :class:`Gain`."""
+    return Gain(Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], Rw.CaA[i], Rw.CbA[i], Rw.CaB[i], Rw.CbB[i], Rw.Cac[i],
+                Rw.Cbc[i], Rw.CaAA[i], Rw.CbAA[i], Rw.CaAB[i], Rw.CbAB[i], Rw.CaAc[i], Rw.CbAc[i])
 
 
 @jit_alloc
@@ -596,7 +626,7 @@ def locate_switch(G, g0, ng, s, X, K, rem, coef):
 
 
 @jit_step
-def _store_kink(A, B, c, Ca, Cb, Dar, Dbr, lane, tsw, s_old, s_new, h):
+def _store_kink(M, C, lane, tsw, s_old, s_new, h):
     """Values and one-sided slopes and curvatures of a and b at a switch (physical units)."""
     kinks, ist, z, xd, xdd = lane.kinks, lane.ist, lane.z, lane.z2, lane.xdd
     KR = kinks.shape[0]
@@ -610,18 +640,18 @@ def _store_kink(A, B, c, Ca, Cb, Dar, Dbr, lane, tsw, s_old, s_new, h):
     du0 = z[IA + 1] / h
     du1 = z[IB + 1] / h
     kinks[q, 0] = tsw
-    kinks[q, 1] = _dot(Ca, z) + Dar
-    kinks[q, 6] = _dot(Cb, z) + Dbr
+    kinks[q, 1] = _dot(C.Ca, z) + C.Dar
+    kinks[q, 6] = _dot(C.Cb, z) + C.Dbr
     for side in range(2):
-        _end_slopes(A, B, c, s_old if side == 0 else s_new, z, z[IA], z[IB], du0, du1, xd, xdd)
-        kinks[q, 2 + side] = _dot(Ca, xd)
-        kinks[q, 4 + side] = _dot(Ca, xdd)
-        kinks[q, 7 + side] = _dot(Cb, xd)
-        kinks[q, 9 + side] = _dot(Cb, xdd)
+        _end_slopes(M.A, M.B, M.c, s_old if side == 0 else s_new, z, z[IA], z[IB], du0, du1, xd, xdd)
+        kinks[q, 2 + side] = _dot(C.Ca, xd)
+        kinks[q, 4 + side] = _dot(C.Ca, xdd)
+        kinks[q, 7 + side] = _dot(C.Cb, xd)
+        kinks[q, 9 + side] = _dot(C.Cb, xdd)
 
 
 @jit_step
-def take_switch(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec, tsw, gi):
+def take_switch(M, S, C, lane, acc, rec, tsw, gi):
     """Switch at ``tsw`` through guard gi: close the metric piece, reset, store the kink, log, record."""
     ist, fst, z, xd = lane.ist, lane.fst, lane.z, lane.xd
     s = ist[S_MODE]
@@ -630,7 +660,7 @@ def take_switch(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec, tsw, gi):
     ns = M.target[s, gi]
     if not math.isnan(M.reset[s, gi]):
         z[3] = M.reset[s, gi]
-    _store_kink(M.A, M.B, M.c, Ca, Cb, Dar, Dbr, lane, tsw, s, ns, S.h)
+    _store_kink(M, C, lane, tsw, s, ns, S.h)
     ist[S_MODE] = ns
     _deriv(M.A, M.B, M.c, ns, z, z[IA], z[IB], xd)
     fst[F_TPREV] = tsw
@@ -650,12 +680,12 @@ def take_switch(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec, tsw, gi):
         for q in range(NX):
             rec.Ts[n] += M.Ts_row[ns, q] * z[q]
         rec.Tm[n] = z[5] + z[IB]
-        rec.u[n] = _dot(Ca, z) + Dar + _dot(Cb, z) + Dbr + S.Tc * _dot(Cb, xd)
+        rec.u[n] = _dot(C.Ca, z) + C.Dar + _dot(C.Cb, z) + C.Dbr + S.Tc * _dot(C.Cb, xd)
         ist[S_NREC] = n + 1
 
 
 @jit_step
-def slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec):
+def slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec):
     """Redo the step by Taylor series, locating every switch inside it (and the delayed echoes of past ones)."""
     h = S.h
     z, z2, ist = lane.z, lane.z2, lane.ist
@@ -697,7 +727,7 @@ def slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec):
         advance(lane.X, K, z, best, z2)
         _copy(z2, z, NZ)
         sigma += best
-        take_switch(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec, k * h + sigma * h, gi)
+        take_switch(M, S, C, lane, acc, rec, k * h + sigma * h, gi)
         n_sw += 1
     # the delayed interval's kinks are behind us now
     KR = lane.kinks.shape[0]
@@ -785,7 +815,7 @@ def _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ua, ub, db, ub
 
 
 @jit
-def _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec):
+def _start(M, S, C, lane, acc, rec):
     """t = 0+: at rest, the error has stepped, the delayed signals are still zero."""
     h = S.h
     s = S.slot0
@@ -801,12 +831,12 @@ def _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec):
     acc[I_WMAX] = 0.0
     acc[I_TPEAK] = 0.0
     _end_slopes(M.A, M.B, M.c, s, lane.x, 0.0, 0.0, 0.0, 0.0, lane.xdR, lane.xdd)
-    lane.ra[0, RV] = Dar
-    lane.rb[0, RV] = Dbr
-    lane.ra[0, RFR] = h * _dot(Ca, lane.xdR)
-    lane.rb[0, RFR] = h * _dot(Cb, lane.xdR)
-    lane.ra[0, RSR] = h * h * _dot(Ca, lane.xdd)
-    lane.rb[0, RSR] = h * h * _dot(Cb, lane.xdd)
+    lane.ra[0, RV] = C.Dar
+    lane.rb[0, RV] = C.Dbr
+    lane.ra[0, RFR] = h * _dot(C.Ca, lane.xdR)
+    lane.rb[0, RFR] = h * _dot(C.Cb, lane.xdR)
+    lane.ra[0, RSR] = h * h * _dot(C.Ca, lane.xdd)
+    lane.rb[0, RSR] = h * h * _dot(C.Cb, lane.xdd)
     lane.fst[F_DYPREV] = lane.xdR[1]
     if S.k_load == 0:
         mark_load_step(acc, 0.0, 0.0)
@@ -815,7 +845,7 @@ def _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec):
         rec.x[0, :] = 0.0
         rec.mode[0] = mode_of(s)
         rec.Ts[0] = M.Ts0[s]
-        rec.u[0] = Dar + Dbr + S.Tc * lane.rb[0, RFR] / h
+        rec.u[0] = C.Dar + C.Dbr + S.Tc * lane.rb[0, RFR] / h
         lane.ist[S_NREC] = 1
 
 
@@ -855,7 +885,7 @@ def push_quiet(r, w, C, D, CA, CB, Cc, CAA, CAB, CAc, s, xn, u0, u1, du0, du1, h
 
 
 @jit
-def full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja, jb, w):
+def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     """Step k with everything a step may hold: the slow step, right limits, the load step, any metric piece.
 
     Returns False once the state has diverged.
@@ -873,11 +903,11 @@ def full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja,
     fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
     if dmax < 1.0 or fst[F_KNEXT] < (j + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
         ist[S_NSLOW] += 1
-        slow_step(M, S, Ca, Cb, Dar, Dbr, lane, k, ja, jb, dmax, acc, rec)
+        slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec)
         s = ist[S_MODE]
-    push_register(ra, w, Ca, Dar, CaA, CaB, s, xn, xd, ue[2], ue[3], h)
+    push_register(ra, w, C.Ca, C.Dar, C.CaA, C.CaB, s, xn, xd, ue[2], ue[3], h)
     if has_b:
-        push_register(rb, w, Cb, Dbr, CbA, CbB, s, xn, xd, ue[2], ue[3], h)
+        push_register(rb, w, C.Cb, C.Dbr, C.CbA, C.CbB, s, xn, xd, ue[2], ue[3], h)
     jn = k + 1 - m
     jr = right_limit_entry(k, m, jb, R)
     loading = k + 1 == S.k_load
@@ -887,7 +917,7 @@ def full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja,
     # the delayed signals jump (t = Td) or kink (2 Td, ...), or the load steps, at the new grid point:
     # right limits of their own
     if loading or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
-        push_right_limits(A, B, c, s, Ca, Cb, ra, rb, w, jr, xn, xdR, xdd, h)
+        push_right_limits(A, B, c, s, C.Ca, C.Cb, ra, rb, w, jr, xn, xdR, xdd, h)
     else:
         for q in range(NX):
             xdR[q] = xd[q]
@@ -916,10 +946,8 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
     """
     Phi, GamH, aff, A, B, c, G, g0 = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0
     GA, GB, Gc = M.GA, M.GB, M.Gc
-    Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB = Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], Rw.CaA[i], Rw.CbA[i], Rw.CaB[i], \
-        Rw.CbB[i]
-    Cac, Cbc, CaAA, CbAA, CaAB, CbAB, CaAc, CbAc = Rw.Cac[i], Rw.Cbc[i], Rw.CaAA[i], Rw.CbAA[i], Rw.CaAB[i], \
-        Rw.CbAB[i], Rw.CaAc[i], Rw.CbAc[i]
+    C = gain_rows(Rw, i)
+    Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, Cac, Cbc, CaAA, CbAA, CaAB, CbAB, CaAc, CbAc = C
     x, xn, xdR, ra, rb, ist, fst = lane.x, lane.xn, lane.xdR, lane.ra, lane.rb, lane.ist, lane.fst
     Ts0, Ts_row = M.Ts0, M.Ts_row
     rt, rx, rmode, rTs, rTm, ru = rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u
@@ -927,7 +955,7 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
     k_end = S.n_steps - 1  # the last step may end before a whole step: always a full one
     R = m + 2
     keep = rt.shape[0] > 0
-    _start(M, S, Ca, Cb, Dar, Dbr, lane, acc, rec)
+    _start(M, S, C, lane, acc, rec)
     ja, w = R, 1  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
     k = 0
     while k < S.n_steps:
@@ -998,7 +1026,7 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
         ja, jb = delayed_interval(k, m, ja, R)
         if k > k_entry:  # quiet steps kept no slope: the one right of this step's start, for the full step
             _deriv(A, B, c, s, x, ra[ja, RV], rb[ja, RV], xdR)
-        if not full_step(M, S, Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, lane, acc, rec, k, ja, jb, w):
+        if not full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
             break
         w = w + 1 if w + 1 < R else 0
         if k >= m:
