@@ -26,7 +26,7 @@ import pandas as pd
 from .model_spec import Model
 from .plant import GAIN_NAMES
 from .scenario import Scenario
-from .simulation import evaluate, linear_stable
+from .simulation import evaluate_columns, linear_stable
 
 GENES = GAIN_NAMES  # the genome: one gene per gain
 RECORD = ("itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s",
@@ -50,12 +50,12 @@ class Objective:
                    penalty_infeasible=ga.get("penalty_infeasible", 1e5),
                    penalty_unstable=ga.get("penalty_unstable", 1e7))
 
-    def __call__(self, df: pd.DataFrame) -> np.ndarray:
-        """J of each row of an :func:`study.evaluate` table."""
-        itae = df["itae"].to_numpy(float)
-        os_ = df["overshoot_pct"].to_numpy(float)
-        ok = df["stable"].to_numpy(bool) & np.isfinite(itae) & np.isfinite(os_)
-        J = np.full(len(df), self.penalty_unstable)
+    def __call__(self, df: pd.DataFrame | dict) -> np.ndarray:
+        """J of each row of an :func:`study.evaluate` table (or of its columns, :func:`study.simulation.evaluate_columns`)."""
+        itae = np.asarray(df["itae"], dtype=float)
+        os_ = np.asarray(df["overshoot_pct"], dtype=float)
+        ok = np.asarray(df["stable"], dtype=bool) & np.isfinite(itae) & np.isfinite(os_)
+        J = np.full(itae.shape, self.penalty_unstable)
         feas = ok & (os_ < self.overshoot_limit_pct)
         J[feas] = itae[feas]
         inf = ok & ~feas
@@ -108,13 +108,13 @@ class CachedObjective:
                 self.cache[keys[i]] = (float(self.objective.penalty_unstable), dict(UNSTABLE_RECORD))
             sim = idx[lin_ok]
             if sim.size:
-                df = evaluate(self.model, gains=G[sim], scenario=self.scenario, engine=self.engine,
-                              stable_lin=np.ones(sim.size, bool))  # the pole check above passed them
-                J = self.objective(df)
-                recs = df[list(RECORD)].to_dict("records")
-                for i, j, rec in zip(sim, J, recs):
-                    self.cache[keys[i]] = (float(j), rec)
-                self.n_chattering += int(df["chattering"].sum())
+                cols = evaluate_columns(self.model, self.scenario, G[sim], engine=self.engine,
+                                        stable_lin=np.ones(sim.size, bool))  # the pole check above passed them
+                J = self.objective(cols)
+                values = [cols[k].tolist() if isinstance(cols[k], np.ndarray) else cols[k] for k in RECORD]
+                for i, j, vals in zip(sim, J, zip(*values)):
+                    self.cache[keys[i]] = (float(j), dict(zip(RECORD, vals)))
+                self.n_chattering += int(np.sum(cols["chattering"]))
             self.n_simulations += len(todo)
             self.n_rejected_unstable += int((~lin_ok).sum())
         return np.array([self.cache[k][0] for k in keys])

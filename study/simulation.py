@@ -246,17 +246,23 @@ def evaluate(model: Model | str | None = None, variant: str | None = None, gains
     model, sc = _resolve(model, scenario, variant=variant, backlash_model=backlash_model,
                          backlash_deg=backlash_deg, horizon=horizon, r0=r0, play=play)
     G = check_gains(model.published_gains if gains is None else gains)
-    acc, flags, nsw = get_engine(engine).run_many(model, sc, G)
-    stable_lin = linear_stable(model, sc.variant, G) if stable_lin is None else np.asarray(stable_lin, bool)
+    import pandas as pd
+
+    return pd.DataFrame(evaluate_columns(model, sc, G, engine=engine, stable_lin=stable_lin))
+
+
+def evaluate_columns(model: Model, scenario: Scenario, G: np.ndarray, engine="exact", stable_lin=None) -> dict:
+    """The columns of :func:`evaluate`'s table as a dict of numpy arrays (lists for the flags), for
+    a checked model, scenario and gain sets G (n, 4): the optimisers' path, without pandas (building
+    and reading a DataFrame cost a GA a fifth of its time)."""
+    acc, flags, nsw = get_engine(engine).run_many(model, scenario, G)
+    stable_lin = linear_stable(model, scenario.variant, G) if stable_lin is None else np.asarray(stable_lin, bool)
     if stable_lin.shape != (G.shape[0],):
         raise StudyError(f"stable_lin must have one verdict per gain set ({G.shape[0]}), got shape {stable_lin.shape}")
-    rows = [finalise(acc[i], flags[i], nsw[i], sc, bool(stable_lin[i])) for i in range(G.shape[0])]
-    # one column at a time: a DataFrame of row dicts plus casts costs more than the kernel for small batches
+    rows = [finalise(acc[i], flags[i], nsw[i], scenario, bool(stable_lin[i])) for i in range(G.shape[0])]
     cols = {g: G[:, j].copy() for j, g in enumerate(GAIN_NAMES)}
     for k in rows[0]:
         vals = [r[k] for r in rows]
         numeric = k not in ("stable", "settled", "diverged", "chattering", "n_switches")
         cols[k] = np.array([np.nan if v is None else v for v in vals], dtype=float) if numeric else vals
-    import pandas as pd
-
-    return pd.DataFrame(cols)
+    return cols

@@ -30,15 +30,15 @@ class Counting(CachedObjective):
 
 @pytest.fixture
 def simulated(monkeypatch):
-    """The number of gain sets study.evaluate really simulated on the objective's behalf."""
+    """The number of gain sets the objective really simulated (study.simulation.evaluate_columns)."""
     count = {"n": 0}
-    evaluate = study.objective.evaluate
+    evaluate_columns = study.objective.evaluate_columns
 
-    def counting_evaluate(*args, gains, **kw):
-        count["n"] += len(gains)
-        return evaluate(*args, gains=gains, **kw)
+    def counting_evaluate(model, scenario, G, **kw):
+        count["n"] += len(G)
+        return evaluate_columns(model, scenario, G, **kw)
 
-    monkeypatch.setattr(study.objective, "evaluate", counting_evaluate)
+    monkeypatch.setattr(study.objective, "evaluate_columns", counting_evaluate)
     return count
 
 
