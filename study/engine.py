@@ -164,9 +164,8 @@ class ExactEngine:
         """One gain set (4,), with its trajectory at the grid and at every switch when ``trajectory``."""
         M, S, Rw = kernel_inputs(model, scenario, gains[None, :])
         lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
-        flags, nsw = np.zeros(1, np.int64), np.zeros(1, np.int64)
+        acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
         if not trajectory:
-            acc = np.zeros((1, N_ACC))
             kernel.run_population(M, S, Rw, lane, acc, flags, nsw, new_record(0, 0))
             return Trace(acc[0], int(flags[0]), int(nsw[0]))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
@@ -175,17 +174,14 @@ class ExactEngine:
         extra = 2 * S.n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
         while True:
             rec = new_record(S.n_steps + 1 + extra, extra)
-            acc = np.zeros((1, N_ACC))
-            nrec = kernel.run_population(M, S, Rw, lane, acc, flags, nsw, rec)
-            flags, nsw, acc = flags[0], nsw[0], acc[0]
-            if not (flags & TRUNCATED or nsw > extra) or extra > 10**8:
+            nrec = kernel.run_population(M, S, Rw, lane, acc, flags, nsw, rec)  # acc, flags, nsw are rewritten
+            if not (flags[0] & TRUNCATED or nsw[0] > extra) or extra > 10**8:
                 break
             extra *= 8
-            flags, nsw = np.zeros(1, np.int64), np.zeros(1, np.int64)
-        ns = min(int(nsw), extra)
+        ns = min(int(nsw[0]), extra)
         signals = {"t": rec.t[:nrec].copy(), "x": rec.x[:nrec].copy(), "mode": rec.mode[:nrec].copy(),
                    "Ts": rec.Ts[:nrec].copy(), "Tm": rec.Tm[:nrec].copy(), "u": rec.u[:nrec].copy()}
-        return Trace(acc, int(flags) & ~TRUNCATED, int(nsw), signals, rec.sw_t[:ns].copy(), rec.sw_mode[:ns].copy(),
+        return Trace(acc[0], int(flags[0]) & ~TRUNCATED, int(nsw[0]), signals, rec.sw_t[:ns].copy(), rec.sw_mode[:ns].copy(),
                      {"h_s": model.numerics.h})
 
 

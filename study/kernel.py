@@ -142,25 +142,8 @@ class Rows(NamedTuple):
     CbAc: np.ndarray
 
 
-class Gain(NamedTuple):
-    """One gain set's rows of :class:`Rows` (row i; ``Dar``, ``Dbr`` scalars): what the pieces of a step take."""
-
-    Ca: np.ndarray
-    Cb: np.ndarray
-    Dar: float
-    Dbr: float
-    CaA: np.ndarray
-    CbA: np.ndarray
-    CaB: np.ndarray
-    CbB: np.ndarray
-    Cac: np.ndarray
-    Cbc: np.ndarray
-    CaAA: np.ndarray
-    CbAA: np.ndarray
-    CaAB: np.ndarray
-    CbAB: np.ndarray
-    CaAc: np.ndarray
-    CbAc: np.ndarray
+# one gain set's rows of Rows (row i; Dar and Dbr scalars there): what the pieces of a step take
+Gain = NamedTuple("Gain", [(f, float if f in ("Dar", "Dbr") else np.ndarray) for f in Rows._fields])
 
 
 class Settings(NamedTuple):
@@ -259,8 +242,8 @@ def _copy(src, dst, n):
 
 
 @jit_step
-def _sdot(R, s, x):
-    """Row s of a per-slot matrix R (n_slots, 6) times x."""
+def _dot_slot(R, s, x):
+    """Slot s of a per-slot row R (n_slots, 6) times x."""
     v = 0.0
     for j in range(NX):
         v += R[s, j] * x[j]
@@ -268,11 +251,11 @@ def _sdot(R, s, x):
 
 
 @jit_step
-def _gdot(G, s, gi, x):
-    """Row gi of slot s of G (n_slots, n_guards, 6) times x."""
+def _dot_row(T, s, r, x):
+    """Row r of slot s of a per-slot matrix T (n_slots, n_rows, 6) times x (a guard of G, a row of A)."""
     v = 0.0
     for j in range(NX):
-        v += G[s, gi, j] * x[j]
+        v += T[s, r, j] * x[j]
     return v
 
 
@@ -875,8 +858,8 @@ def push_quiet(r, w, C, D, CA, CB, Cc, CAA, CAB, CAc, s, xn, u0, u1, du0, du1, h
     quiet step never forms ``x'`` (``u``, ``u'``: the inputs and their slopes at
     the end). Returns the slope, scaled by h.
     """
-    f = h * (Cc[s] + CB[s, 0] * u0 + CB[s, 1] * u1 + _sdot(CA, s, xn))
-    sv = h * h * (CAc[s] + CAB[s, 0] * u0 + CAB[s, 1] * u1 + CB[s, 0] * du0 + CB[s, 1] * du1 + _sdot(CAA, s, xn))
+    f = h * (Cc[s] + CB[s, 0] * u0 + CB[s, 1] * u1 + _dot_slot(CA, s, xn))
+    sv = h * h * (CAc[s] + CAB[s, 0] * u0 + CAB[s, 1] * u1 + CB[s, 0] * du0 + CB[s, 1] * du1 + _dot_slot(CAA, s, xn))
     r[w, RV] = D + _dot(C, xn)
     r[w, RFL] = f
     r[w, RFR] = f
@@ -961,10 +944,10 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
     while k < S.n_steps:
         s = ist[S_MODE]
         # the guards at the step's start (an unused guard slot: row 0, g0 = -1, never fires)
-        gs0 = g0[s, 0] + _gdot(G, s, 0, x)
-        gds0 = _gdot(G, s, 0, xdR)
-        gs1 = g0[s, 1] + _gdot(G, s, 1, x)
-        gds1 = _gdot(G, s, 1, xdR)
+        gs0 = g0[s, 0] + _dot_row(G, s, 0, x)
+        gds0 = _dot_row(G, s, 0, xdR)
+        gs1 = g0[s, 1] + _dot_row(G, s, 1, x)
+        gds1 = _dot_row(G, s, 1, xdR)
         two_guards = M.ng[s] > 1  # the contact slots have one: the gap's second guard costs them nothing
         ge1 = -1.0
         gde1 = 0.0
@@ -980,22 +963,22 @@ def run_lane(M, S, Rw, i, lane, acc, rec):
                 break
             u0 = ra[jb, RV]
             u1 = rb[jb, RV]
-            ge0 = g0[s, 0] + _gdot(G, s, 0, xn)
-            gde0 = Gc[s, 0] + GB[s, 0, 0] * u0 + GB[s, 0, 1] * u1 + _gdot(GA, s, 0, xn)
+            ge0 = g0[s, 0] + _dot_row(G, s, 0, xn)
+            gde0 = Gc[s, 0] + GB[s, 0, 0] * u0 + GB[s, 0, 1] * u1 + _dot_row(GA, s, 0, xn)
             if ge0 >= 0.0 or graze(gs0, ge0, gds0, gde0, h):
                 break
             if two_guards:
-                ge1 = g0[s, 1] + _gdot(G, s, 1, xn)
-                gde1 = Gc[s, 1] + GB[s, 1, 0] * u0 + GB[s, 1, 1] * u1 + _gdot(GA, s, 1, xn)
+                ge1 = g0[s, 1] + _dot_row(G, s, 1, xn)
+                gde1 = Gc[s, 1] + GB[s, 1, 0] * u0 + GB[s, 1, 1] * u1 + _dot_row(GA, s, 1, xn)
                 if ge1 >= 0.0 or graze(gs1, ge1, gds1, gde1, h):
                     break
             jn = k + 1 - m
-            jr = jb if jn > 0 else (0 if jn == 0 else R)
+            jr = right_limit_entry(k, m, jb, R)
             if k + 1 == k_load or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
                 break
             if not (abs(xn[0]) <= bound and abs(xn[1]) <= bound):
                 break
-            wl1 = c[s, 1] + B[s, 1, 0] * u0 + B[s, 1, 1] * u1 + _gdot(A, s, 1, xn)  # the slope of wl at the end
+            wl1 = c[s, 1] + B[s, 1, 0] * u0 + B[s, 1, 1] * u1 + _dot_row(A, s, 1, xn)  # the slope of wl at the end
             t1 = tk + h
             t0 = fst[F_TPREV]
             H = t1 - t0
