@@ -154,19 +154,19 @@ class ExactEngine:
         acc = np.zeros((n, N_ACC))
         flags = np.zeros(n, np.int64)
         nsw = np.zeros(n, np.int64)
-        lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
+        block = kernel.new_block(S.m, S.cap, int(M.K.max()))
         rec = new_record(0, 0)
-        kernel.run_population(M, S, Rw, lane, acc, flags, nsw, rec)
+        kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec)
         return acc, flags, nsw
 
     @staticmethod
     def run_one(model, scenario, gains: np.ndarray, trajectory: bool = True) -> Trace:
         """One gain set (4,), with its trajectory at the grid and at every switch when ``trajectory``."""
         M, S, Rw = kernel_inputs(model, scenario, gains[None, :])
-        lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
+        block = kernel.new_block(S.m, S.cap, int(M.K.max()))
         acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
         if not trajectory:
-            kernel.run_population(M, S, Rw, lane, acc, flags, nsw, new_record(0, 0))
+            kernel.run_population(M, S, Rw, block, acc, flags, nsw, new_record(0, 0))
             return Trace(acc[0], int(flags[0]), int(nsw[0]))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
             raise StudyError(f"a trajectory of {S.n_steps:.3g} steps is above the limit of {MAX_TRAJECTORY_POINTS:.0e} "
@@ -174,7 +174,7 @@ class ExactEngine:
         extra = 2 * S.n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
         while True:
             rec = new_record(S.n_steps + 1 + extra, extra)
-            nrec = kernel.run_population(M, S, Rw, lane, acc, flags, nsw, rec)  # acc, flags, nsw are rewritten
+            nrec = kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec)  # acc, flags, nsw are rewritten
             if not (flags[0] & TRUNCATED or nsw[0] > extra) or extra > 10**8:
                 break
             extra *= 8

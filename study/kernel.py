@@ -77,6 +77,9 @@ jit_step = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, err
                    _nrt=False)
 # allocating the work arrays needs numba's memory manager
 jit_alloc = nb.njit(cache=True)
+# the lanes' loops: contraction (FMA) but no reassociation, so that a lane's sequence of operations is the same
+# at every block width and place (the scalar pieces they call are compiled on their own, as above)
+jit_lanes = nb.njit(cache=True, fastmath={"contract"}, nogil=True, error_model="numpy", _nrt=False)
 
 # layout of the augmented state z (see study.discretise): x, the two quintic inputs, 1
 NX = 6
@@ -90,8 +93,8 @@ RV, RFL, RFR, RSL, RSR = range(5)
 N_KINK = 11
 # integer and float state of a lane between the pieces; S_NFULL, S_NSLOW count the full and slow steps
 # (where a simulation's time goes: bench/bench_kernel.py)
-S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW = range(8)
-N_IST = 8
+S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW, S_STALE = range(9)
+N_IST = 9
 LOADED = 3  # mode slots under a load step: slot + LOADED (study.discretise)
 F_TPREV, F_YPREV, F_DYPREV, F_KNEXT = range(4)
 
@@ -202,18 +205,6 @@ def gain_rows(Rw, i):
     """Gain set i of ``Rw`` as a :class:`Gain`."""
     return Gain(Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], Rw.CaA[i], Rw.CbA[i], Rw.CaB[i], Rw.CbB[i], Rw.Cac[i],
                 Rw.Cbc[i], Rw.CaAA[i], Rw.CbAA[i], Rw.CaAB[i], Rw.CbAB[i], Rw.CaAc[i], Rw.CbAc[i])
-
-
-@jit_alloc
-def new_lane(m, cap, kmax):
-    nbp = cap + 8
-    return Lane(
-        np.zeros(NX), np.zeros(NX), np.zeros(NX), np.zeros(NX), np.zeros(4),
-        np.zeros((m + 3, 5)), np.zeros((m + 3, 5)), np.zeros(((m + 2) * cap + 8, N_KINK)),
-        np.zeros(N_IST, np.int64), np.zeros(4),
-        np.zeros(NZ), np.zeros(NZ), np.zeros(NZ), np.zeros(kmax + 1), np.zeros(2 * NC), np.zeros(NX),
-        np.zeros(nbp), np.zeros((nbp + 1, 2 * NC)), np.zeros((kmax + 1, NX)),
-    )
 
 
 # --------------------------------------------------------------------------
@@ -914,122 +905,368 @@ def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     return live
 
 
-@jit
-def run_lane(M, S, Rw, i, lane, acc, rec):
-    """Simulate gain set i (row i of ``Rw``) over the horizon into ``acc``; return (flags, switches, records).
+# --------------------------------------------------------------------------
+# 5. lanes: the quiet step of W gain sets at once
+#
+# A block of W gain sets runs in lock step, one grid step at a time. The
+# quiet step's arithmetic (the map, the guards, the slope of wl, the register
+# entries) is the same sequence of multiply-adds for every gain set once each
+# lane holds its own copy of the rows it needs (its mode slot's maps and its
+# gain set's controller rows, refreshed when it switches), so the lanes are
+# SIMD lanes: one flat array ``F`` holds every row for all lanes, row r of lane
+# l at ``F[r * W + l]``. W is a compile-time constant (the length of the tuple
+# ``lanes``), so LLVM sees the rows apart and vectorises the lane loops without
+# alias checks. A lane whose step is not quiet leaves the block for that step
+# and runs the scalar full step.
+#
+# The per-lane sequence does not depend on W or on the lane's place (no
+# reassociation in these loops), so a gain set gets the same bits alone (W =
+# 1) or in a block (W = 8): tests/test_engine.py.
 
-    Two loops. The inner one runs the quiet steps (no switch possible in the step
-    or its delayed interval, smooth delayed signals at its end, no load step,
-    bounded state), a metric piece that must be split at its levels included
-    (:func:`study.accumulator.add_split`, a rare call, which costs the other
-    steps nothing since the kernel runs without numba's memory manager; with it,
-    the same call slowed every step by 35-40 %). It stops, before writing
-    anything, at the first step that needs more; the outer loop runs that one
-    as a :func:`full_step` and resumes.
+
+def _layout(*sizes):
+    """Offsets of consecutive blocks of rows, and the total."""
+    out, off = [], 0
+    for n in sizes:
+        out.append(off)
+        off += n
+    return (*out, off)
+
+
+# rows of F: the state, its end, the delayed interval's Hermite data (a then b), the guards at the step's
+# start (g0, g0', g1, g1') and at its end, the slope of wl at the end, the register entries at the end (value,
+# slope, curvature of a, then b); then the lane's rows: its slot's map (Phi, GamH, aff), guards (G, g0, GA,
+# GB, Gc), row 1 of A, B, c (the slope of wl), and for a then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
+(L_X, L_XN, L_D, L_GS, L_GE, L_WL1, L_REG, L_PHI, L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR,
+ L_SIG, N_LROWS) = _layout(NX, NX, 2 * NC, 4, 4, 1, 6, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1,
+                            2 * 25)
+# a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
+(SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
+W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; bench/bench_kernel.py)
+LANES_BLOCK = (0.0,) * W_BLOCK  # the block width as a type: len() of a tuple is a compile-time constant
+LANES_ONE = (0.0,)
+
+
+class Block(NamedTuple):
+    """W_BLOCK lanes: each field of :class:`Lane` with a leading lane axis, and the rows ``F``."""
+
+    lanes: Lane
+    F: np.ndarray  # (N_LROWS * W_BLOCK,)
+
+
+@jit_alloc
+def new_block(m, cap, kmax):
+    W = W_BLOCK
+    nbp = cap + 8
+    lanes = Lane(
+        np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, 4)),
+        np.zeros((W, m + 3, 5)), np.zeros((W, m + 3, 5)), np.zeros((W, (m + 2) * cap + 8, N_KINK)),
+        np.zeros((W, N_IST), np.int64), np.zeros((W, 4)),
+        np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, kmax + 1)), np.zeros((W, 2 * NC)),
+        np.zeros((W, NX)), np.zeros((W, nbp)), np.zeros((W, nbp + 1, 2 * NC)), np.zeros((W, kmax + 1, NX)),
+    )
+    return Block(lanes, np.zeros(N_LROWS * W))
+
+
+@jit_step
+def lane_view(L, l):
+    """Lane l of a :class:`Block`'s lanes, as the :class:`Lane` that the scalar pieces take (views, no copy)."""
+    return Lane(L.x[l], L.xn[l], L.xd[l], L.xdR[l], L.ue[l], L.ra[l], L.rb[l], L.kinks[l], L.ist[l], L.fst[l],
+                L.z[l], L.z2[l], L.tmp[l], L.coef[l], L.data[l], L.xdd[l], L.bp[l], L.pdat[l], L.X[l])
+
+
+@jit_step
+def _put_signal(F, W, l, o, s, C, D, CA, CB, Cc, CAA, CAB, CAc):
+    for j in range(NX):
+        F[(o + SG_C + j) * W + l] = C[j]
+        F[(o + SG_CA + j) * W + l] = CA[s, j]
+        F[(o + SG_CAA + j) * W + l] = CAA[s, j]
+    F[(o + SG_D) * W + l] = D
+    F[(o + SG_CC) * W + l] = Cc[s]
+    F[(o + SG_CAC) * W + l] = CAc[s]
+    for q in range(2):
+        F[(o + SG_CB + q) * W + l] = CB[s, q]
+        F[(o + SG_CAB + q) * W + l] = CAB[s, q]
+
+
+@jit_step
+def load_slot(F, W, l, M, C, s):
+    """Lane l's rows for mode slot s and its gain set's rows C (at its start and after each switch)."""
+    for i in range(NX):
+        F[(L_AFF + i) * W + l] = M.aff[s, i]
+        for j in range(NX):
+            F[(L_PHI + NX * i + j) * W + l] = M.Phi[s, i, j]
+        for j in range(2 * NC):
+            F[(L_GAM + 2 * NC * i + j) * W + l] = M.GamH[s, i, j]
+    for g in range(2):
+        F[(L_G0 + g) * W + l] = M.g0[s, g]
+        F[(L_GC + g) * W + l] = M.Gc[s, g]
+        for j in range(NX):
+            F[(L_G + NX * g + j) * W + l] = M.G[s, g, j]
+            F[(L_GA + NX * g + j) * W + l] = M.GA[s, g, j]
+        for q in range(2):
+            F[(L_GB + 2 * g + q) * W + l] = M.GB[s, g, q]
+    for j in range(NX):
+        F[(L_AR + j) * W + l] = M.A[s, 1, j]
+    F[(L_BR) * W + l] = M.B[s, 1, 0]
+    F[(L_BR + 1) * W + l] = M.B[s, 1, 1]
+    F[L_CR * W + l] = M.c[s, 1]
+    _put_signal(F, W, l, L_SIG, s, C.Ca, C.Dar, C.CaA, C.CaB, C.Cac, C.CaAA, C.CaAB, C.CaAc)
+    _put_signal(F, W, l, L_SIG + SIG_ROWS, s, C.Cb, C.Dbr, C.CbA, C.CbB, C.Cbc, C.CbAA, C.CbAB, C.CbAc)
+
+
+@jit_step
+def gather_inputs(F, W, l, ra, rb, ja, jb):
+    """Lane l's Hermite data of the delayed interval (right limits at ``ja``, left limits at ``jb``) into F."""
+    for o, r in ((0, ra), (NC, rb)):
+        F[(L_D + o) * W + l] = r[ja, RV]
+        F[(L_D + o + 1) * W + l] = r[ja, RFR]
+        F[(L_D + o + 2) * W + l] = r[ja, RSR]
+        F[(L_D + o + 3) * W + l] = r[jb, RV]
+        F[(L_D + o + 4) * W + l] = r[jb, RFL]
+        F[(L_D + o + 5) * W + l] = r[jb, RSL]
+
+
+@jit_step
+def _lane_signal(F, W, o, out, h):
+    """A signal's register entry at the step's end for every lane, from the end state (see push_quiet)."""
+    for l in range(W):
+        u0 = F[(L_D + 3) * W + l]
+        u1 = F[(L_D + NC + 3) * W + l]
+        du0 = F[(L_D + 4) * W + l] / h
+        du1 = F[(L_D + NC + 4) * W + l] / h
+        v = F[(o + SG_D) * W + l]
+        f = F[(o + SG_CC) * W + l] + F[(o + SG_CB) * W + l] * u0 + F[(o + SG_CB + 1) * W + l] * u1
+        sv = (F[(o + SG_CAC) * W + l] + F[(o + SG_CAB) * W + l] * u0 + F[(o + SG_CAB + 1) * W + l] * u1
+              + F[(o + SG_CB) * W + l] * du0 + F[(o + SG_CB + 1) * W + l] * du1)
+        for j in range(NX):
+            xv = F[(L_XN + j) * W + l]
+            v += F[(o + SG_C + j) * W + l] * xv
+            f += F[(o + SG_CA + j) * W + l] * xv
+            sv += F[(o + SG_CAA + j) * W + l] * xv
+        F[(L_REG + out) * W + l] = v
+        F[(L_REG + out + 1) * W + l] = h * f
+        F[(L_REG + out + 2) * W + l] = h * h * sv
+
+
+@jit_step
+def lanes_map(F, h, has_b, lanes):
+    """The quiet step of every lane: the end state, the guards and their slopes, the slope of wl, the register
+    entries (rows L_XN, L_GE, L_WL1, L_REG of F)."""
+    W = len(lanes)
+    for i in range(NX):
+        for l in range(W):
+            v = F[(L_AFF + i) * W + l]
+            for j in range(NC):
+                v += F[(L_GAM + 2 * NC * i + j) * W + l] * F[(L_D + j) * W + l]
+            for j in range(NX):
+                v += F[(L_PHI + NX * i + j) * W + l] * F[(L_X + j) * W + l]
+            F[(L_XN + i) * W + l] = v
+        if has_b:
+            for l in range(W):
+                v = F[(L_XN + i) * W + l]
+                for j in range(NC):
+                    v += F[(L_GAM + 2 * NC * i + NC + j) * W + l] * F[(L_D + NC + j) * W + l]
+                F[(L_XN + i) * W + l] = v
+    for g in range(2):
+        for l in range(W):
+            u0 = F[(L_D + 3) * W + l]
+            u1 = F[(L_D + NC + 3) * W + l]
+            ge = F[(L_G0 + g) * W + l]
+            gd = F[(L_GC + g) * W + l] + F[(L_GB + 2 * g) * W + l] * u0 + F[(L_GB + 2 * g + 1) * W + l] * u1
+            for j in range(NX):
+                xv = F[(L_XN + j) * W + l]
+                ge += F[(L_G + NX * g + j) * W + l] * xv
+                gd += F[(L_GA + NX * g + j) * W + l] * xv
+            F[(L_GE + 2 * g) * W + l] = ge
+            F[(L_GE + 2 * g + 1) * W + l] = gd
+    for l in range(W):
+        wl = F[L_CR * W + l] + F[L_BR * W + l] * F[(L_D + 3) * W + l] + F[(L_BR + 1) * W + l] * F[(L_D + NC + 3) * W + l]
+        for j in range(NX):
+            wl += F[(L_AR + j) * W + l] * F[(L_XN + j) * W + l]
+        F[L_WL1 * W + l] = wl
+    _lane_signal(F, W, L_SIG, 0, h)
+    if has_b:
+        _lane_signal(F, W, L_SIG + SIG_ROWS, 3, h)
+
+
+@jit_step
+def lanes_commit(F, lanes):
+    """Every lane's end becomes its next start: the state, and the guards and their slopes."""
+    W = len(lanes)
+    for q in range(NX):
+        for l in range(W):
+            F[(L_X + q) * W + l] = F[(L_XN + q) * W + l]
+    for q in range(4):
+        for l in range(W):
+            F[(L_GS + q) * W + l] = F[(L_GE + q) * W + l]
+
+
+@jit_step
+def lane_guards(F, W, l, G, g0, s, x, xd):
+    """Lane l's guards and their slopes at a step's start, after a full step (rows L_GE: committed as L_GS)."""
+    for g in range(2):
+        F[(L_GE + 2 * g) * W + l] = g0[s, g] + _dot_row(G, s, g, x)
+        F[(L_GE + 2 * g + 1) * W + l] = _dot_row(G, s, g, xd)
+
+
+@jit_step
+def lane_is_quiet(F, W, l, fst, ra, rb, jr, jn, k, m, h, bound):
+    """May lane l's step stay quiet: no echo of a past switch in its delayed interval, both guards negative with
+    no graze, smooth delayed signals at the new grid point, a bounded state."""
+    if fst[F_KNEXT] < (k - m + 1) * h:
+        return False
+    for g in range(2):
+        ge = F[(L_GE + 2 * g) * W + l]
+        if ge >= 0.0 or graze(F[(L_GS + 2 * g) * W + l], ge, F[(L_GS + 2 * g + 1) * W + l],
+                              F[(L_GE + 2 * g + 1) * W + l], h):
+            return False
+    if jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR]):
+        return False
+    return abs(F[L_XN * W + l]) <= bound and abs(F[(L_XN + 1) * W + l]) <= bound
+
+
+@jit_step
+def _push_lane(F, W, l, o, r, w):
+    f = F[(L_REG + o + 1) * W + l]
+    sv = F[(L_REG + o + 2) * W + l]
+    r[w, RV] = F[(L_REG + o) * W + l]
+    r[w, RFL] = f
+    r[w, RFR] = f
+    r[w, RSL] = sv
+    r[w, RSR] = sv
+
+
+@jit_step
+def lane_quiet_commit(F, W, l, acc, fst, ra, rb, w, t1, r0, has_b):
+    """Lane l's quiet step: its metric piece (:func:`study.accumulator.add_quiet`, or split at its levels: about
+    120 steps of 5000 with backlash), its register entries at grid point ``w``, the next piece's start."""
+    y0 = fst[F_YPREV]
+    y1 = F[(L_XN + 1) * W + l]
+    wl1 = F[L_WL1 * W + l]
+    t0 = fst[F_TPREV]
+    H = t1 - t0
+    m0 = H * fst[F_DYPREV]
+    m1 = H * wl1
+    if is_quiet(y0, y1, m0, m1, r0):
+        add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0)
+    elif H > 0.0:
+        add_split(acc, t0, H, y0, y1, m0, m1, r0)
+    _push_lane(F, W, l, 0, ra, w)
+    if has_b:
+        _push_lane(F, W, l, 3, rb, w)
+    fst[F_TPREV] = t1
+    fst[F_YPREV] = y1
+    fst[F_DYPREV] = wl1
+
+
+@jit_step
+def lane_full_step(M, S, Rw, i, lane, F, W, l, acc, rec, k, ja, jb, w):
+    """Lane l's step k as the scalar :func:`full_step`; its end state, rows and guards back into F.
+
+    Returns False once the state has diverged.
     """
-    Phi, GamH, aff, A, B, c, G, g0 = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0
-    GA, GB, Gc = M.GA, M.GB, M.Gc
     C = gain_rows(Rw, i)
-    Ca, Cb, Dar, Dbr, CaA, CbA, CaB, CbB, Cac, Cbc, CaAA, CbAA, CaAB, CbAB, CaAc, CbAc = C
-    x, xn, xdR, ra, rb, ist, fst = lane.x, lane.xn, lane.xdR, lane.ra, lane.rb, lane.ist, lane.fst
-    Ts0, Ts_row = M.Ts0, M.Ts_row
-    rt, rx, rmode, rTs, rTm, ru = rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u
-    h, m, has_b, r0, bound, Tc, k_load = S.h, S.m, S.has_b, S.r0, S.bound, S.Tc, S.k_load
+    ist = lane.ist
+    s = ist[S_MODE]
+    for q in range(NX):
+        lane.x[q] = F[(L_X + q) * W + l]
+    if ist[S_STALE]:  # quiet steps keep no slope: the one right of this step's start, for the full step
+        _deriv(M.A, M.B, M.c, s, lane.x, lane.ra[ja, RV], lane.rb[ja, RV], lane.xdR)
+        ist[S_STALE] = 0
+    live = full_step(M, S, C, lane, acc, rec, k, ja, jb, w)
+    if ist[S_MODE] != s:
+        load_slot(F, W, l, M, C, ist[S_MODE])
+    for q in range(NX):
+        F[(L_XN + q) * W + l] = lane.x[q] if live else 0.0  # a dead lane idles on a zero state
+    lane_guards(F, W, l, M.G, M.g0, ist[S_MODE], lane.x, lane.xdR)
+    if not live:
+        acc[I_EEND] = S.r0 - lane.x[1]
+    return live
+
+
+@jit_lanes
+def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
+    """Gain sets ``i0 .. i0 + W - 1`` of ``Rw`` (W = ``len(lanes)``) in lock step over the horizon into
+    ``acc``, ``flags``, ``nsw``; returns the record count (a trajectory is kept with W = 1 only).
+
+    Each grid step: every lane's Hermite data of its delayed interval into F
+    (:func:`gather_inputs`), the quiet step of all lanes (:func:`lanes_map`), then
+    lane by lane: a quiet lane commits its metric piece and register entries
+    (:func:`lane_quiet_commit`), any other runs the scalar full step
+    (:func:`lane_full_step`); finally every lane's end becomes its start
+    (:func:`lanes_commit`).
+    """
+    W = len(lanes)
+    L, F = B.lanes, B.F
+    h, m, has_b, r0, bound, k_load = S.h, S.m, S.has_b, S.r0, S.bound, S.k_load
     k_end = S.n_steps - 1  # the last step may end before a whole step: always a full one
     R = m + 2
-    keep = rt.shape[0] > 0
-    _start(M, S, C, lane, acc, rec)
+    keep = W == 1 and rec.t.shape[0] > 0
+    for l in range(W):
+        lane = lane_view(L, l)
+        C = gain_rows(Rw, i0 + l)
+        _start(M, S, C, lane, acc[i0 + l], rec)
+        s = lane.ist[S_MODE]
+        load_slot(F, W, l, M, C, s)
+        for q in range(NX):
+            F[(L_XN + q) * W + l] = lane.x[q]
+        lane_guards(F, W, l, M.G, M.g0, s, lane.x, lane.xdR)
+    lanes_commit(F, lanes)
     ja, w = R, 1  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
-    k = 0
-    while k < S.n_steps:
-        s = ist[S_MODE]
-        # the guards at the step's start (an unused guard slot: row 0, g0 = -1, never fires)
-        gs0 = g0[s, 0] + _dot_row(G, s, 0, x)
-        gds0 = _dot_row(G, s, 0, xdR)
-        gs1 = g0[s, 1] + _dot_row(G, s, 1, x)
-        gds1 = _dot_row(G, s, 1, xdR)
-        two_guards = M.ng[s] > 1  # the contact slots have one: the gap's second guard costs them nothing
-        ge1 = -1.0
-        gde1 = 0.0
-        # the grid time carried from step to step: multiplied next to the sum, LLVM would fuse k h into
-        # t1 = k h + h (one rounding, not the full step's two) and change the bits
-        tk = k * h
-        t1 = tk
-        k_entry = k
-        while k < k_end:
-            ja_k, jb = delayed_interval(k, m, ja, R)
-            fast_map(Phi, GamH, aff, s, x, ra, rb, ja_k, jb, has_b, xn)
-            if fst[F_KNEXT] < (k - m + 1) * h:
-                break
-            u0 = ra[jb, RV]
-            u1 = rb[jb, RV]
-            ge0 = g0[s, 0] + _dot_row(G, s, 0, xn)
-            gde0 = Gc[s, 0] + GB[s, 0, 0] * u0 + GB[s, 0, 1] * u1 + _dot_row(GA, s, 0, xn)
-            if ge0 >= 0.0 or graze(gs0, ge0, gds0, gde0, h):
-                break
-            if two_guards:
-                ge1 = g0[s, 1] + _dot_row(G, s, 1, xn)
-                gde1 = Gc[s, 1] + GB[s, 1, 0] * u0 + GB[s, 1, 1] * u1 + _dot_row(GA, s, 1, xn)
-                if ge1 >= 0.0 or graze(gs1, ge1, gds1, gde1, h):
-                    break
-            jn = k + 1 - m
-            jr = right_limit_entry(k, m, jb, R)
-            if k + 1 == k_load or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
-                break
-            if not (abs(xn[0]) <= bound and abs(xn[1]) <= bound):
-                break
-            wl1 = c[s, 1] + B[s, 1, 0] * u0 + B[s, 1, 1] * u1 + _dot_row(A, s, 1, xn)  # the slope of wl at the end
-            t1 = tk + h
-            t0 = fst[F_TPREV]
-            H = t1 - t0
-            m0 = H * fst[F_DYPREV]
-            m1 = H * wl1
-            if is_quiet(fst[F_YPREV], xn[1], m0, m1, r0):
-                add_quiet(acc, t0, t1, H, fst[F_YPREV], xn[1], m0, m1, r0)
-            elif H > 0.0:  # split at its levels and extrema (about 120 steps of 5000 with backlash)
-                add_split(acc, t0, H, fst[F_YPREV], xn[1], m0, m1, r0)
-            du0 = ra[jb, RFL] / h
-            du1 = rb[jb, RFL] / h
-            push_quiet(ra, w, Ca, Dar, CaA, CaB, Cac, CaAA, CaAB, CaAc, s, xn, u0, u1, du0, du1, h)
-            if has_b:
-                push_quiet(rb, w, Cb, Dbr, CbA, CbB, Cbc, CbAA, CbAB, CbAc, s, xn, u0, u1, du0, du1, h)
-            for q in range(NX):
-                x[q] = xn[q]
-            fst[F_TPREV] = t1
-            fst[F_YPREV] = xn[1]
-            fst[F_DYPREV] = wl1
-            gs0, gds0, gs1, gds1 = ge0, gde0, ge1, gde1
-            if keep:
-                _record(Ts0, Ts_row, x, ist, rt, rx, rmode, rTs, rTm, ru, t1, ra[w, RV], rb[w, RV], rb[w, RFR],
-                        rb[jr, RV] if jn >= 0 else 0.0, Tc, h)
-            w = w + 1 if w + 1 < R else 0
-            ja = jb if k >= m else ja_k
-            k += 1
-            tk = k * h
-        ja, jb = delayed_interval(k, m, ja, R)
-        if k > k_entry:  # quiet steps kept no slope: the one right of this step's start, for the full step
-            _deriv(A, B, c, s, x, ra[ja, RV], rb[ja, RV], xdR)
-        if not full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
-            break
+    for k in range(S.n_steps):
+        ja_k, jb = delayed_interval(k, m, ja, R)
+        for l in range(W):
+            gather_inputs(F, W, l, L.ra[l], L.rb[l], ja_k, jb)
+        lanes_map(F, h, has_b, lanes)
+        jn = k + 1 - m
+        jr = right_limit_entry(k, m, jb, R)
+        # the delayed signals jump (t = Td) at the new grid point, or the load steps: a full step for all
+        may_be_quiet = k < k_end and k + 1 != k_load and jn != 0
+        t1 = (k + 1) * h
+        for l in range(W):
+            ist = L.ist[l]
+            if ist[S_FLAGS] & DIVERGED:
+                continue
+            if may_be_quiet and lane_is_quiet(F, W, l, L.fst[l], L.ra[l], L.rb[l], jr, jn, k, m, h, bound):
+                lane_quiet_commit(F, W, l, acc[i0 + l], L.fst[l], L.ra[l], L.rb[l], w, t1, r0, has_b)
+                ist[S_STALE] = 1
+                if keep:
+                    x = L.x[l]
+                    for q in range(NX):
+                        x[q] = F[(L_XN + q) * W + l]
+                    _record(M.Ts0, M.Ts_row, x, ist, rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u, t1, L.ra[l, w, RV],
+                            L.rb[l, w, RV], L.rb[l, w, RFR], L.rb[l, jr, RV] if jn >= 0 else 0.0, S.Tc, h)
+            else:
+                lane_full_step(M, S, Rw, i0 + l, lane_view(L, l), F, W, l, acc[i0 + l], rec, k, ja_k, jb, w)
+        lanes_commit(F, lanes)
         w = w + 1 if w + 1 < R else 0
-        if k >= m:
-            ja = jb
-        k += 1
-    acc[I_EEND] = r0 - x[1]
-    return ist[S_FLAGS], ist[S_NSW], ist[S_NREC]
+        ja = jb if k >= m else ja_k
+    for l in range(W):
+        ist = L.ist[l]
+        if not ist[S_FLAGS] & DIVERGED:
+            acc[i0 + l, I_EEND] = r0 - L.x[l, 1]  # the last step is a full one: the lane's own state is current
+        flags[i0 + l] = ist[S_FLAGS]
+        nsw[i0 + l] = ist[S_NSW]
+    return L.ist[W - 1, S_NREC]
 
 
-@jit
-def run_population(M, S, Rw, lane, acc, flags, nsw, rec):
-    """Every gain set of ``Rw`` in turn (:func:`run_lane`) into ``acc[i]``, ``flags[i]``, ``nsw[i]``; returns the
-    last one's record count (a trajectory is kept for one gain set only).
+@jit_lanes
+def run_population(M, S, Rw, B, acc, flags, nsw, rec):
+    """Every gain set of ``Rw`` into ``acc[i]``, ``flags[i]``, ``nsw[i]``: blocks of W_BLOCK in lock step, the rest
+    one by one (:func:`run_block`); returns the record count (a trajectory is kept for a single gain set only).
 
-    A single gain set goes through here too: this function's copy of
-    :func:`run_lane` is the only one, so a gain set gets the same bits alone or
-    in a population. One compiled call instead of one per gain set saves the
-    dispatch of the structures' ~60 arrays (about 14 us a gain set).
+    A gain set gets the same bits alone or in a block, wherever it sits in the
+    population (tests/test_engine.py). One compiled call for the population saves
+    the dispatch of the structures' arrays (about 14 us a gain set).
     """
+    n = acc.shape[0]
     nrec = 0
-    for i in range(acc.shape[0]):
-        flags[i], nsw[i], nrec = run_lane(M, S, Rw, i, lane, acc[i], rec)
+    i = 0
+    while i + W_BLOCK <= n:
+        nrec = run_block(M, S, Rw, i, B, acc, flags, nsw, rec, LANES_BLOCK)
+        i += W_BLOCK
+    while i < n:
+        nrec = run_block(M, S, Rw, i, B, acc, flags, nsw, rec, LANES_ONE)
+        i += 1
     return nrec
