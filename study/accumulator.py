@@ -118,21 +118,20 @@ def is_quiet(y0, y1, m0, m1, r0):
 
     ``m0, m1`` are the slopes times the piece's length. Such a piece (the common
     case) only adds its four quadrature terms and may move the peak and the last
-    exit from the band, both at its end.
+    exit from the band, both at its end. Written without branches (``&``, not
+    ``and``), so that the kernel's lanes test it as SIMD vectors.
     """
-    if not m0 * m1 > 0.0:
-        return False
     qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
     qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
-    if qa != 0.0:
-        sv = -qb / (2 * qa)
-        if 0.0 < sv < 1.0 and (qa * sv * sv + qb * sv + m0) * m0 <= 0.0:
-            return False
+    sv = -qb / (2 * qa)  # inf or NaN where qa = 0: every comparison below is then False
+    turns = (qa != 0.0) & (0.0 < sv) & (sv < 1.0) & ((qa * sv * sv + qb * sv + m0) * m0 <= 0.0)
     e0 = r0 - y0
     e1 = r0 - y1
     band = BAND * r0
-    return (e0 * e1 > 0.0 and (abs(e0) > band) == (abs(e1) > band)
-            and not (y0 < RISE_LO * r0 <= y1) and not (y0 < RISE_HI * r0 <= y1))
+    lo = RISE_LO * r0
+    hi = RISE_HI * r0
+    return ((m0 * m1 > 0.0) & (not turns) & (e0 * e1 > 0.0) & ((abs(e0) > band) == (abs(e1) > band))
+            & (not ((y0 < lo) & (lo <= y1))) & (not ((y0 < hi) & (hi <= y1))))
 
 
 @jit_inline
@@ -154,12 +153,28 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
 
 
 @jit_inline
-def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0):
-    """A quiet piece (:func:`is_quiet`, ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``) into ``acc``.
+def quiet_terms(t0, H, y0, y1, m0, m1, r0):
+    """ITAE, IAE, ISE and ITSE over a quiet piece (:func:`is_quiet`; start ``t0``, length ``H``, scaled slopes
+    ``m0, m1``): 4-point Gauss-Legendre, exact for the cubic. Call-free, for the kernel's lanes."""
+    itae = 0.0
+    iae = 0.0
+    ise = 0.0
+    itse = 0.0
+    for i in range(4):
+        w = GL_W[i] * 0.5 * H
+        t = t0 + GL_S[i] * H
+        e = r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1)
+        ae = abs(e)
+        itae += w * t * ae
+        iae += w * ae
+        ise += w * e * e
+        itse += w * t * e * e
+    return itae, iae, ise, itse
 
-    Call-free, so that an engine's step loop can hold it without a call on its
-    common path (see :func:`study.kernel.run_lane`).
-    """
+
+@jit_inline
+def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0):
+    """A quiet piece (:func:`is_quiet`, ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``) into ``acc``."""
     if y1 > acc[I_WMAX]:
         acc[I_WMAX] = y1
         acc[I_TPEAK] = t1
@@ -168,10 +183,11 @@ def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0):
         acc[I_TMIN] = t1
     if abs(r0 - y1) > BAND * r0:
         acc[I_TLAST] = t1
-    for i in range(4):
-        w = GL_W[i] * 0.5 * H
-        t = t0 + GL_S[i] * H
-        _add_node(acc, w, t, r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1))
+    itae, iae, ise, itse = quiet_terms(t0, H, y0, y1, m0, m1, r0)
+    acc[I_ITAE] += itae
+    acc[I_IAE] += iae
+    acc[I_ISE] += ise
+    acc[I_ITSE] += itse
 
 
 @jit

@@ -51,20 +51,28 @@ import numba as nb
 import numpy as np
 
 from .accumulator import (
+    BAND,
     CHATTER,
     DIVERGED,
     I_EEND,
+    I_IAE,
+    I_ISE,
+    I_ITAE,
+    I_ITSE,
     I_TDIV,
+    I_TLAST,
+    I_TMIN,
     I_TPEAK,
     I_WMAX,
+    I_WMIN,
     TRUNCATED,
     acc_init,
     accumulate,
-    add_quiet,
     add_split,
     herm,
     is_quiet,
     mark_load_step,
+    quiet_terms,
 )
 
 # reassociation lets LLVM overlap the short dot products (deterministic for one build: a gain set runs the
@@ -935,11 +943,16 @@ def _layout(*sizes):
 
 # rows of F: the state, its end, the delayed interval's Hermite data (a then b), the guards at the step's
 # start (g0, g0', g1, g1') and at its end, the slope of wl at the end, the register entries at the end (value,
-# slope, curvature of a, then b); then the lane's rows: its slot's map (Phi, GamH, aff), guards (G, g0, GA,
-# GB, Gc), row 1 of A, B, c (the slope of wl), and for a then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
-(L_X, L_XN, L_D, L_GS, L_GE, L_WL1, L_REG, L_PHI, L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR,
- L_SIG, N_LROWS) = _layout(NX, NX, 2 * NC, 4, 4, 1, 6, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1,
-                            2 * 25)
+# slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV), the quiet pieces'
+# integrals since the lane's last fold (SUM_SLOTS), the running extremes (EXT_SLOTS), the step quiet (1.0)
+# or not, its piece to be split (1.0) or not and that piece (t0, H, y0, m0, m1); then the lane's rows: its
+# slot's map (Phi, GamH, aff), guards (G, g0, GA, GB, Gc), row 1 of A, B, c (the slope of wl), and for a then
+# b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
+(L_X, L_XN, L_D, L_GS, L_GE, L_WL1, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_PIECE, L_PHI, L_GAM, L_AFF, L_G,
+ L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR, L_SIG, N_LROWS) = _layout(
+    NX, NX, 2 * NC, 4, 4, 1, 6, 3, 4, 5, 1, 1, 5, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1, 2 * 25)
+SUM_SLOTS = (I_ITAE, I_IAE, I_ISE, I_ITSE)
+EXT_SLOTS = (I_WMAX, I_TPEAK, I_WMIN, I_TMIN, I_TLAST)
 # a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
 W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; bench/bench_kernel.py)
@@ -1138,26 +1151,79 @@ def _push_lane(F, W, l, o, r, w):
 
 
 @jit_step
-def lane_quiet_commit(F, W, l, acc, fst, ra, rb, w, t1, r0, has_b):
-    """Lane l's quiet step: its metric piece (:func:`study.accumulator.add_quiet`, or split at its levels: about
-    120 steps of 5000 with backlash), its register entries at grid point ``w``, the next piece's start."""
-    y0 = fst[F_YPREV]
-    y1 = F[(L_XN + 1) * W + l]
-    wl1 = F[L_WL1 * W + l]
-    t0 = fst[F_TPREV]
-    H = t1 - t0
-    m0 = H * fst[F_DYPREV]
-    m1 = H * wl1
-    if is_quiet(y0, y1, m0, m1, r0):
-        add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0)
-    elif H > 0.0:
-        add_split(acc, t0, H, y0, y1, m0, m1, r0)
+def lane_push(F, W, l, ra, rb, w, has_b):
+    """Lane l's register entries at grid point ``w`` from its rows L_REG (a quiet step)."""
     _push_lane(F, W, l, 0, ra, w)
     if has_b:
         _push_lane(F, W, l, 3, rb, w)
-    fst[F_TPREV] = t1
-    fst[F_YPREV] = y1
-    fst[F_DYPREV] = wl1
+
+
+@jit_step
+def lanes_metric(F, t1, r0, lanes):
+    """The metric piece ``[t_prev, t1]`` of ``wl`` of every lane whose step was quiet (row L_Q).
+
+    A quiet piece (:func:`study.accumulator.is_quiet`) adds its integrals
+    (:func:`study.accumulator.quiet_terms`) and moves the extremes, as
+    :func:`study.accumulator.add_quiet` does; any other is flagged (L_SPLIT,
+    with its data in L_PIECE) for :func:`study.accumulator.add_split`. The end
+    becomes the next piece's start.
+    """
+    W = len(lanes)
+    band = BAND * r0
+    for l in range(W):
+        q = F[L_Q * W + l] != 0.0
+        t0 = F[(L_FST + F_TPREV) * W + l]
+        y0 = F[(L_FST + F_YPREV) * W + l]
+        dy0 = F[(L_FST + F_DYPREV) * W + l]
+        y1 = F[(L_XN + 1) * W + l]
+        wl1 = F[L_WL1 * W + l]
+        H = t1 - t0
+        m0 = H * dy0
+        m1 = H * wl1
+        pq = q & is_quiet(y0, y1, m0, m1, r0)
+        terms = quiet_terms(t0, H, y0, y1, m0, m1, r0)
+        for j in range(4):
+            v = F[(L_SUM + j) * W + l]
+            F[(L_SUM + j) * W + l] = v + terms[j] if pq else v
+        up = pq & (y1 > F[L_EXT * W + l])
+        down = pq & (y1 < F[(L_EXT + 2) * W + l])
+        out = pq & (abs(r0 - y1) > band)
+        F[L_EXT * W + l] = y1 if up else F[L_EXT * W + l]
+        F[(L_EXT + 1) * W + l] = t1 if up else F[(L_EXT + 1) * W + l]
+        F[(L_EXT + 2) * W + l] = y1 if down else F[(L_EXT + 2) * W + l]
+        F[(L_EXT + 3) * W + l] = t1 if down else F[(L_EXT + 3) * W + l]
+        F[(L_EXT + 4) * W + l] = t1 if out else F[(L_EXT + 4) * W + l]
+        F[L_SPLIT * W + l] = 1.0 if q & (not pq) & (H > 0.0) else 0.0
+        F[L_PIECE * W + l] = t0
+        F[(L_PIECE + 1) * W + l] = H
+        F[(L_PIECE + 2) * W + l] = y0
+        F[(L_PIECE + 3) * W + l] = m0
+        F[(L_PIECE + 4) * W + l] = m1
+        F[(L_FST + F_TPREV) * W + l] = t1 if q else t0
+        F[(L_FST + F_YPREV) * W + l] = y1 if q else y0
+        F[(L_FST + F_DYPREV) * W + l] = wl1 if q else dy0
+
+
+@jit_step
+def lane_fold(F, W, l, acc, fst):
+    """Lane l's metric rows into its accumulator and ``fst``, before a scalar piece uses them: the integrals
+    since the last fold (then zeroed), the running extremes, the piece's start."""
+    for j in range(4):
+        acc[SUM_SLOTS[j]] += F[(L_SUM + j) * W + l]
+        F[(L_SUM + j) * W + l] = 0.0
+    for j in range(5):
+        acc[EXT_SLOTS[j]] = F[(L_EXT + j) * W + l]
+    for j in range(3):
+        fst[j] = F[(L_FST + j) * W + l]
+
+
+@jit_step
+def lane_unfold(F, W, l, acc, fst):
+    """The running extremes and the piece's start back into lane l's rows, after a scalar piece."""
+    for j in range(5):
+        F[(L_EXT + j) * W + l] = acc[EXT_SLOTS[j]]
+    for j in range(3):
+        F[(L_FST + j) * W + l] = fst[j]
 
 
 @jit_step
@@ -1171,10 +1237,12 @@ def lane_full_step(M, S, Rw, i, lane, F, W, l, acc, rec, k, ja, jb, w):
     s = ist[S_MODE]
     for q in range(NX):
         lane.x[q] = F[(L_X + q) * W + l]
+    lane_fold(F, W, l, acc, lane.fst)
     if ist[S_STALE]:  # quiet steps keep no slope: the one right of this step's start, for the full step
         _deriv(M.A, M.B, M.c, s, lane.x, lane.ra[ja, RV], lane.rb[ja, RV], lane.xdR)
         ist[S_STALE] = 0
     live = full_step(M, S, C, lane, acc, rec, k, ja, jb, w)
+    lane_unfold(F, W, l, acc, lane.fst)
     if ist[S_MODE] != s:
         load_slot(F, W, l, M, C, ist[S_MODE])
     for q in range(NX):
@@ -1212,6 +1280,9 @@ def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
         for q in range(NX):
             F[(L_XN + q) * W + l] = lane.x[q]
         lane_guards(F, W, l, M.G, M.g0, s, lane.x, lane.xdR)
+        for j in range(4):
+            F[(L_SUM + j) * W + l] = 0.0
+        lane_unfold(F, W, l, acc[i0 + l], lane.fst)
     lanes_commit(F, lanes)
     ja, w = R, 1  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
     for k in range(S.n_steps):
@@ -1226,10 +1297,12 @@ def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
         t1 = (k + 1) * h
         for l in range(W):
             ist = L.ist[l]
+            F[L_Q * W + l] = 0.0
             if ist[S_FLAGS] & DIVERGED:
                 continue
             if may_be_quiet and lane_is_quiet(F, W, l, L.fst[l], L.ra[l], L.rb[l], jr, jn, k, m, h, bound):
-                lane_quiet_commit(F, W, l, acc[i0 + l], L.fst[l], L.ra[l], L.rb[l], w, t1, r0, has_b)
+                F[L_Q * W + l] = 1.0
+                lane_push(F, W, l, L.ra[l], L.rb[l], w, has_b)
                 ist[S_STALE] = 1
                 if keep:
                     x = L.x[l]
@@ -1239,11 +1312,20 @@ def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
                             L.rb[l, w, RV], L.rb[l, w, RFR], L.rb[l, jr, RV] if jn >= 0 else 0.0, S.Tc, h)
             else:
                 lane_full_step(M, S, Rw, i0 + l, lane_view(L, l), F, W, l, acc[i0 + l], rec, k, ja_k, jb, w)
+        lanes_metric(F, t1, r0, lanes)
+        for l in range(W):
+            if F[L_SPLIT * W + l] != 0.0:  # a piece to split at its levels (about 120 steps of 5000 with backlash)
+                a = acc[i0 + l]
+                lane_fold(F, W, l, a, L.fst[l])
+                add_split(a, F[L_PIECE * W + l], F[(L_PIECE + 1) * W + l], F[(L_PIECE + 2) * W + l],
+                          F[(L_XN + 1) * W + l], F[(L_PIECE + 3) * W + l], F[(L_PIECE + 4) * W + l], r0)
+                lane_unfold(F, W, l, a, L.fst[l])
         lanes_commit(F, lanes)
         w = w + 1 if w + 1 < R else 0
         ja = jb if k >= m else ja_k
     for l in range(W):
         ist = L.ist[l]
+        lane_fold(F, W, l, acc[i0 + l], L.fst[l])
         if not ist[S_FLAGS] & DIVERGED:
             acc[i0 + l, I_EEND] = r0 - L.x[l, 1]  # the last step is a full one: the lane's own state is current
         flags[i0 + l] = ist[S_FLAGS]
