@@ -78,11 +78,11 @@ def _series_loop(M, s, z, h, X, n):
 
 
 @jit
-def _locate_loop(M, s, X, K, coef, n):
+def _locate_loop(M, s, X, K, coef, pts, n):
     t = 0.0
     for _ in range(n):
         X[0, 0] += 1e-18
-        best, _gi = kernel.locate_switch(M.G, M.g0, M.ng, s, X, K, 1.0, coef)
+        best, _gi = kernel.locate_switch(M.G, M.g0, M.ng, s, X, K, 1.0, coef, pts)
         t += best
     return t
 
@@ -106,13 +106,14 @@ def slow_pieces(M, h):
     z[-1] = 1.0
     X = np.zeros((int(M.K.max()) + 1, kernel.NX))
     coef = np.zeros(int(M.K.max()) + 1)
+    pts = np.zeros(48)
     out = np.zeros(kernel.NZ)
     rows = []
     for s in range(3):
         K = int(M.K[s])
         _series_loop(M, s, z, h, X, 10)
         for piece, fn, args in (("Taylor series", _series_loop, (M, s, z, h, X)),
-                                ("switch search", _locate_loop, (M, s, X, K, coef)),
+                                ("switch search", _locate_loop, (M, s, X, K, coef, pts)),
                                 ("advance", _advance_loop, (X, K, z, out))):
             fn(*args, 10)
             t, _ = timeit(lambda fn=fn, args=args: fn(*args, N_CALLS), repeat=3)

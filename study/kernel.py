@@ -201,6 +201,7 @@ class Lane(NamedTuple):
     z2: np.ndarray
     tmp: np.ndarray
     coef: np.ndarray  # a guard's polynomial
+    pts: np.ndarray  # its search's samples: points, values, slopes (48)
     data: np.ndarray  # Hermite data of the delayed interval
     xdd: np.ndarray
     bp: np.ndarray  # breakpoints of the inputs in a step
@@ -315,21 +316,50 @@ def _poly_root(coef, K, lo, hi):
     return hi
 
 
+N_SAMPLES = 8  # intervals of the sampled search of a guard's first crossing
+
+
+@jit_step
+def _poly_at(coef, K, pts, n):
+    """p and p' at the n points ``pts[:n]`` into ``pts[16:16 + n]`` and ``pts[32:32 + n]``.
+
+    The n Horner recurrences run side by side: one after the other, each is a
+    chain of K dependent multiply-adds (K is 27 in the play), and the search's
+    time was that latency. Each point gets the same operations as
+    :func:`_poly` and :func:`_poly_d`, so the same bits.
+    """
+    for q in range(n):
+        pts[16 + q] = coef[K]
+        pts[32 + q] = K * coef[K]
+    for k in range(K - 1, -1, -1):
+        c = coef[k]
+        for q in range(n):
+            pts[16 + q] = pts[16 + q] * pts[q] + c
+    for k in range(K - 1, 0, -1):
+        c = k * coef[k]
+        for q in range(n):
+            pts[32 + q] = pts[32 + q] * pts[q] + c
+
+
 @jit
-def _first_crossing(coef, K, dmax, eps):
-    """First ``x`` in (eps, dmax] where the guard polynomial reaches zero, or -1."""
-    nsamp = 8
-    xp = eps
-    vp = _poly(coef, K, xp)
-    if vp >= 0.0:
+def _first_crossing(coef, K, dmax, eps, pts):
+    """First ``x`` in (eps, dmax] where the guard polynomial reaches zero, or -1 (``pts``: work, 48 entries).
+
+    The polynomial is sampled at N_SAMPLES + 1 points; the first sample at or
+    above zero, or the first interval with an interior maximum that may reach
+    zero, brackets the crossing.
+    """
+    pts[0] = eps
+    for q in range(1, N_SAMPLES + 1):
+        pts[q] = eps + (dmax - eps) * q / N_SAMPLES
+    _poly_at(coef, K, pts, N_SAMPLES + 1)
+    if pts[16] >= 0.0:
         return eps
-    dp = _poly_d(coef, K, xp)
-    for q in range(1, nsamp + 1):
-        x = eps + (dmax - eps) * q / nsamp
-        v = _poly(coef, K, x)
+    for q in range(1, N_SAMPLES + 1):
+        xp, vp, dp = pts[q - 1], pts[16 + q - 1], pts[32 + q - 1]
+        x, v, d = pts[q], pts[16 + q], pts[32 + q]
         if v >= 0.0:
             return _poly_root(coef, K, xp, x)
-        d = _poly_d(coef, K, x)
         # an interior maximum: does it reach zero? (skip when the Hermite bound is far below)
         w = x - xp
         if dp > 0.0 and d < 0.0 and max(vp, v) + 0.5 * w * (dp - d) >= 0.0:
@@ -343,7 +373,6 @@ def _first_crossing(coef, K, dmax, eps):
             xm = 0.5 * (lo + hi)
             if _poly(coef, K, xm) >= 0.0:
                 return _poly_root(coef, K, xp, xm)
-        xp, vp, dp = x, v, d
     return -1.0
 
 
@@ -580,7 +609,7 @@ def _stays_negative(coef, K, lo, hi, cmax):
 
 
 @jit_step
-def locate_switch(G, g0, ng, s, X, K, rem, coef):
+def locate_switch(G, g0, ng, s, X, K, rem, coef, pts):
     """First guard crossing of mode slot s within ``rem`` steps along the series X: (fraction, guard) or (-1, -1)."""
     best = -1.0
     bgi = -1
@@ -600,7 +629,7 @@ def locate_switch(G, g0, ng, s, X, K, rem, coef):
         eps = 1e-9 * rem
         if _stays_negative(coef, Ke, eps, rem, cmax):
             continue
-        xr = _first_crossing(coef, Ke, rem, eps)
+        xr = _first_crossing(coef, Ke, rem, eps, pts)
         if xr >= 0.0 and (best < 0.0 or xr < best):
             best = xr
             bgi = gi
@@ -690,7 +719,7 @@ def slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec):
         K = series(M.A, M.B, M.c, M.K, ist[S_MODE], z, h, lane.X)
         best, gi = (-1.0, -1)
         if rem > 0.0:
-            best, gi = locate_switch(M.G, M.g0, M.ng, ist[S_MODE], lane.X, K, rem, lane.coef)
+            best, gi = locate_switch(M.G, M.g0, M.ng, ist[S_MODE], lane.X, K, rem, lane.coef, lane.pts)
         if best >= 0.0 and n_sw >= S.cap:
             ist[S_FLAGS] |= CHATTER  # a switch beyond the cap of this step: it is taken at the next step
             best = -1.0
@@ -975,7 +1004,8 @@ def new_block(m, cap, kmax):
         np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, 4)),
         np.zeros((W, m + 3, 5)), np.zeros((W, m + 3, 5)), np.zeros((W, (m + 2) * cap + 8, N_KINK)),
         np.zeros((W, N_IST), np.int64), np.zeros((W, 4)),
-        np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, kmax + 1)), np.zeros((W, 2 * NC)),
+        np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, kmax + 1)), np.zeros((W, 48)),
+        np.zeros((W, 2 * NC)),
         np.zeros((W, NX)), np.zeros((W, nbp)), np.zeros((W, nbp + 1, 2 * NC)), np.zeros((W, kmax + 1, NX)),
     )
     return Block(lanes, np.zeros(N_LROWS * W))
@@ -985,7 +1015,7 @@ def new_block(m, cap, kmax):
 def lane_view(L, l):
     """Lane l of a :class:`Block`'s lanes, as the :class:`Lane` that the scalar pieces take (views, no copy)."""
     return Lane(L.x[l], L.xn[l], L.xd[l], L.xdR[l], L.ue[l], L.ra[l], L.rb[l], L.kinks[l], L.ist[l], L.fst[l],
-                L.z[l], L.z2[l], L.tmp[l], L.coef[l], L.data[l], L.xdd[l], L.bp[l], L.pdat[l], L.X[l])
+                L.z[l], L.z2[l], L.tmp[l], L.coef[l], L.pts[l], L.data[l], L.xdd[l], L.bp[l], L.pdat[l], L.X[l])
 
 
 @jit_step
