@@ -10,7 +10,8 @@ and 40 gain sets within +-30 % of them):
 1. the counts per simulation (switches, full steps, slow steps), read from the
    kernel's own counters (``kernel.S_NFULL``, ``kernel.S_NSLOW``);
 2. the time of a quiet step (a run without backlash, where all but a handful
-   of steps are quiet) and, from it, what a full step costs on average;
+   of steps are quiet), for gain sets in blocks of 8 SIMD lanes and for one
+   alone, and from it what a full step costs on average;
 3. the pieces of a slow step alone, per mode slot (Taylor series, switch
    search, advance), with their Taylor degree;
 4. what numba charges to pass arrays into a compiled function: ten arrays as
@@ -48,23 +49,23 @@ jit_free = nb.njit(fastmath={"reassoc", "contract"}, error_model="numpy", _nrt=F
 N_CALLS = 200_000
 
 
-def lane_run(model, backlash_model, G):
-    """Median time per simulation of ``kernel.run_lane`` over gain sets G, and the mean counters per simulation."""
+def population_run(model, backlash_model, G):
+    """Median time per simulation of ``kernel.run_population`` on gain sets G (blocks of ``kernel.W_BLOCK`` in
+    lock step, the rest one by one), and the mean counters per simulation: switches, full steps, slow steps."""
     scenario = Scenario(variant=VARIANT, backlash_model=backlash_model, horizon=HORIZON)
     M, S, Rw = kernel_inputs(model, scenario, G)
-    lane = kernel.new_lane(S.m, S.cap, int(M.K.max()))
-    acc = np.zeros(N_ACC)
+    block = kernel.new_block(S.m, S.cap, int(M.K.max()))
+    n = G.shape[0]
+    acc, flags, nsw = np.zeros((n, N_ACC)), np.zeros(n, np.int64), np.zeros(n, np.int64)
     rec = new_record(0, 0)
-
-    def run_all():
-        counts = np.zeros(3)
-        for i in range(G.shape[0]):
-            _, nsw, _ = kernel.run_lane(M, S, Rw, i, lane, acc, rec)
-            counts += (nsw, lane.ist[kernel.S_NFULL], lane.ist[kernel.S_NSLOW])
-        return counts / G.shape[0]
-
-    t, counts = timeit(run_all, repeat=9)
-    return t / G.shape[0], counts, S.n_steps, M
+    t, _ = timeit(lambda: kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec), repeat=9)
+    counts = np.zeros(3)
+    for i in range(n):  # a gain set alone takes the same decisions as in a block (same bits)
+        _, _, Ri = kernel_inputs(model, scenario, G[i:i + 1])
+        kernel.run_population(M, S, Ri, block, acc[:1], flags[:1], nsw[:1], rec)
+        ist = block.lanes.ist[0]
+        counts += (nsw[0], ist[kernel.S_NFULL], ist[kernel.S_NSLOW])
+    return t / n, counts / n, S.n_steps, M
 
 
 @jit
@@ -218,14 +219,17 @@ def main():
     gains = np.array(model.published_gains)
     G40 = gains * np.random.default_rng(2024).uniform(0.7, 1.3, (40, 4))
     rows = []
-    t_none, c_none, n_steps, _ = lane_run(model, "none", G40)
-    t_quiet = t_none / n_steps
-    rows.append({"what": "quiet step (40 gain sets, no backlash)", "value": t_quiet * 1e9, "unit": "ns"})
-    rows.append({"what": "quiet step: GFlop/s", "value": FLOPS_PER_STEP / t_quiet / 1e9, "unit": "GFlop/s"})
+    t_quiet = {}
+    for label, G in (("40 gain sets, blocks of 8 lanes", G40), ("one gain set alone", gains[None, :])):
+        t_none, _, n_steps, _ = population_run(model, "none", G)
+        t_quiet[G.shape[0] > 1] = t_none / n_steps
+        rows.append({"what": f"quiet step, no backlash, {label}", "value": t_none / n_steps * 1e9, "unit": "ns"})
+        rows.append({"what": f"quiet step, no backlash, {label}: GFlop/s", "value": FLOPS_PER_STEP / t_none * n_steps / 1e9,
+                     "unit": "GFlop/s"})
     M = None
     for label, G in (("Table 3's gains", gains[None, :]), ("40 gain sets", G40)):
-        t, (nsw, nfull, nslow), _, M = lane_run(model, "physical", G)
-        per_full = (t - (n_steps - nfull) * t_quiet) / nfull
+        t, (nsw, nfull, nslow), _, M = population_run(model, "physical", G)
+        per_full = (t - (n_steps - nfull) * t_quiet[G.shape[0] > 1]) / nfull
         rows += [
             {"what": f"physical, {label}: time per simulation", "value": t * 1e3, "unit": "ms"},
             {"what": f"physical, {label}: switches", "value": nsw, "unit": "per simulation"},

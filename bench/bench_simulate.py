@@ -35,7 +35,7 @@ from study.atomic import atomic_write  # noqa: E402
 from study.engine import ExactEngine  # noqa: E402
 
 VARIANT, BM, HORIZON = "pi", "physical", 5.0
-# multiply-adds of one quiet step of the exact map for pi (study/kernel.py, run_lane's inner loop): the state map
+# multiply-adds of one quiet step of the exact map for pi (study/kernel.py, lanes_map and lanes_metric): the state map
 # 6 x 12; the contact guard's value 6 and slope 8; the slope of wl 8; the register entry 6 + 9 + 11; the metric
 # quadrature about 24 and its test 8. Two flops each. The same count is used for every engine's "GFlop/s", so
 # the column compares times, and "x flop limit" says how far each is from running today's work at SUSTAINED_FLOPS.

@@ -13,33 +13,38 @@ The arrays come in typed structures (NamedTuples, built by :mod:`study.engine`):
   divergence bound and the chatter cap.
 
 The kernel is compiled without numba's memory manager (``_nrt=False``; only
-:func:`new_lane` allocates): with it, every array that a piece took from a
+:func:`new_block` allocates): with it, every array that a piece took from a
 structure, or that was passed under a condition, cost an atomic reference
 count, and a full step touches about 60 arrays (measured: 3.5 us a full step
 with them, 2.0 us without; ``bench/bench_kernel.py``). So the pieces may take
 the structures freely.
 
-:func:`run_lane` advances one gain set step by step, in two loops:
+:func:`run_population` runs the gain sets in blocks of ``W_BLOCK`` = 8 in lock
+step (:func:`run_block`; the rest one by one, as blocks of one), one grid step
+at a time:
 
-1. the quiet loop: :func:`fast_map`, the exact map ``x+ = Phi x + GamH U + aff``
-   of the mode; from the end state alone (rows of :class:`Maps` and
-   :class:`Rows`) the guards' values and slopes, the slope of ``wl`` and the
-   register entry (:func:`push_quiet`); the guards' Hermite cubic test
-   (:func:`graze`); the metric piece (:func:`study.accumulator.add_quiet`);
-2. :func:`full_step` for the other steps: :func:`fast_step` and
-   :func:`guard_test`, and :func:`slow_step` where the step may hold a switch
-   or its delayed interval holds a past one: the state's Taylor series in the
-   step (:func:`series`), the switch located on the guard's polynomial
-   (:func:`locate_switch`), the switch itself (:func:`take_switch`), the rest of
-   the step in the new mode; :func:`push_register` and the right limits where
-   the delayed signals kink; :func:`close_step`, the metric piece and the
-   divergence test.
+1. the quiet step of every lane as SIMD vectors: each lane holds its own copy
+   of the rows it needs (its mode slot's maps, its gain set's controller rows)
+   in one flat array ``F``, so the lanes run the same multiply-adds;
+   :func:`lanes_map` gives the end state ``x+ = Phi x + GamH U + aff``, the
+   guards' values and slopes, the slope of ``wl`` and the register entries
+   (:func:`_lane_signal`), :func:`lanes_metric` the metric piece;
+2. lane by lane, the test of a quiet step (:func:`lane_is_quiet`: the guards'
+   Hermite cubic test :func:`graze`, no echo of a past switch, smooth delayed
+   signals); a lane that fails it runs :func:`full_step` for that step:
+   :func:`fast_step` and :func:`guard_test`, and :func:`slow_step` where the
+   step may hold a switch or its delayed interval holds a past one: the state's
+   Taylor series in the step (:func:`series`), the switch located on the
+   guard's polynomial (:func:`locate_switch`), the switch itself
+   (:func:`take_switch`), the rest of the step in the new mode;
+   :func:`push_register` and the right limits where the delayed signals kink;
+   :func:`close_step`, the metric piece and the divergence test.
+
+A lane's sequence of operations does not depend on the block's width or on
+its place in it, so a gain set gets the same bits alone or in a population.
 
 The register of the delayed signals (values, one-sided slopes and curvatures)
 is a ring of ``m + 2`` entries, so that memory does not grow with the horizon.
-One gain set at a time: SIMD loops over 40 to 64 gain sets as lanes ran 2-3
-times slower than this scalar form (loop set-up and failed vectorisation at
-that width; see the README).
 """
 
 from __future__ import annotations
@@ -877,24 +882,6 @@ def right_limit_entry(k, m, jb, R):
     return jb if jn > 0 else (0 if jn == 0 else R)
 
 
-@jit_step
-def push_quiet(r, w, C, D, CA, CB, Cc, CAA, CAB, CAc, s, xn, u0, u1, du0, du1, h):
-    """Grid point ``w`` of one delayed signal's register at the end of a quiet step, from the end state alone.
-
-    The slope ``C x' = CA xn + CB u + Cc`` and the curvature ``CA x' + CB u' =
-    CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the
-    quiet step never forms ``x'`` (``u``, ``u'``: the inputs and their slopes at
-    the end). Returns the slope, scaled by h.
-    """
-    f = h * (Cc[s] + CB[s, 0] * u0 + CB[s, 1] * u1 + _dot_slot(CA, s, xn))
-    sv = h * h * (CAc[s] + CAB[s, 0] * u0 + CAB[s, 1] * u1 + CB[s, 0] * du0 + CB[s, 1] * du1 + _dot_slot(CAA, s, xn))
-    r[w, RV] = D + _dot(C, xn)
-    r[w, RFL] = f
-    r[w, RFR] = f
-    r[w, RSL] = sv
-    r[w, RSR] = sv
-
-
 @jit
 def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     """Step k with everything a step may hold: the slow step, right limits, the load step, any metric piece.
@@ -1072,7 +1059,14 @@ def gather_inputs(F, W, l, ra, rb, ja, jb):
 
 @jit_step
 def _lane_signal(F, W, o, out, h):
-    """A signal's register entry at the step's end for every lane, from the end state (see push_quiet)."""
+    """A signal's register entry at the step's end for every lane, from the end state alone.
+
+    The slope ``C x' = CA xn + CB u + Cc`` and the curvature ``CA x' + CB u' =
+    CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the
+    quiet step never forms ``x'`` (``u``, ``u'``: the inputs and their slopes at
+    the end, from the delayed interval's data). Scaled by h and h^2 as in the
+    register.
+    """
     for l in range(W):
         u0 = F[(L_D + 3) * W + l]
         u1 = F[(L_D + NC + 3) * W + l]
