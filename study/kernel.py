@@ -70,6 +70,7 @@ from .accumulator import (
     I_TPEAK,
     I_WMAX,
     I_WMIN,
+    N_ACC,
     TRUNCATED,
     acc_init,
     accumulate,
@@ -972,15 +973,21 @@ EXT_SLOTS = (I_WMAX, I_TPEAK, I_WMIN, I_TMIN, I_TLAST)
 # a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
 W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; bench/bench_kernel.py)
+# a rest of at least PAD_MIN gain sets runs as a block padded with idle lanes, a smaller one gain set by gain
+# set (measured, pi, 5 s: a padded block of four took 0.85-0.95 of the time of the four alone, of three
+# 1.07-1.12; a full block of eight 0.49 without backlash and 0.75 with it)
+PAD_MIN = 4
 LANES_BLOCK = (0.0,) * W_BLOCK  # the block width as a type: len() of a tuple is a compile-time constant
 LANES_ONE = (0.0,)
 
 
 class Block(NamedTuple):
-    """W_BLOCK lanes: each field of :class:`Lane` with a leading lane axis, and the rows ``F``."""
+    """W_BLOCK lanes: each field of :class:`Lane` with a leading lane axis, the rows ``F``, and the accumulators
+    of the idle lanes that pad a short block."""
 
     lanes: Lane
     F: np.ndarray  # (N_LROWS * W_BLOCK,)
+    acc_pad: np.ndarray  # (W_BLOCK, N_ACC)
 
 
 @jit_alloc
@@ -995,7 +1002,7 @@ def new_block(m, cap, kmax):
         np.zeros((W, 2 * NC)),
         np.zeros((W, NX)), np.zeros((W, nbp)), np.zeros((W, nbp + 1, 2 * NC)), np.zeros((W, kmax + 1, NX)),
     )
-    return Block(lanes, np.zeros(N_LROWS * W))
+    return Block(lanes, np.zeros(N_LROWS * W), np.zeros((W, N_ACC)))
 
 
 @jit_step
@@ -1277,17 +1284,24 @@ def lane_full_step(M, S, Rw, i, lane, F, W, l, acc, rec, k, ja, jb, w):
     return live
 
 
+@jit_step
+def _lane_acc(acc, pad, i0, l, n_live):
+    """Lane l's accumulator: its gain set's row of ``acc``, or the block's own for an idle lane."""
+    return acc[i0 + l] if l < n_live else pad[l]
+
+
 @jit_lanes
-def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
-    """Gain sets ``i0 .. i0 + W - 1`` of ``Rw`` (W = ``len(lanes)``) in lock step over the horizon into
-    ``acc``, ``flags``, ``nsw``; returns the record count (a trajectory is kept with W = 1 only).
+def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
+    """Gain sets ``i0 .. i0 + n_live - 1`` of ``Rw`` in lock step over the horizon into ``acc``, ``flags``,
+    ``nsw``, on W = ``len(lanes)`` lanes (the lanes from ``n_live`` on idle); returns the record count (a
+    trajectory is kept with W = 1 only).
 
     Each grid step: every lane's Hermite data of its delayed interval into F
     (:func:`gather_inputs`), the quiet step of all lanes (:func:`lanes_map`), then
-    lane by lane: a quiet lane commits its metric piece and register entries
-    (:func:`lane_quiet_commit`), any other runs the scalar full step
-    (:func:`lane_full_step`); finally every lane's end becomes its start
-    (:func:`lanes_commit`).
+    lane by lane: a quiet lane pushes its register entries (:func:`lane_push`),
+    any other runs the scalar full step (:func:`lane_full_step`); then the metric
+    pieces of the quiet lanes (:func:`lanes_metric`; those to be split, one by
+    one), and every lane's end becomes its start (:func:`lanes_commit`).
     """
     W = len(lanes)
     L, F = B.lanes, B.F
@@ -1297,8 +1311,10 @@ def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
     keep = W == 1 and rec.t.shape[0] > 0
     for l in range(W):
         lane = lane_view(L, l)
-        C = gain_rows(Rw, i0 + l)
-        _start(M, S, C, lane, acc[i0 + l], rec)
+        C = gain_rows(Rw, i0 + min(l, n_live - 1))  # an idle lane idles on a live one's rows
+        _start(M, S, C, lane, _lane_acc(acc, B.acc_pad, i0, l, n_live), rec)
+        if l >= n_live:
+            lane.ist[S_FLAGS] = DIVERGED  # skipped as a diverged lane is
         s = lane.ist[S_MODE]
         load_slot(F, W, l, M, C, s)
         for q in range(NX):
@@ -1306,7 +1322,7 @@ def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
         lane_guards(F, W, l, M.G, M.g0, s, lane.x, lane.xdR)
         for j in range(4):
             F[(L_SUM + j) * W + l] = 0.0
-        lane_unfold(F, W, l, acc[i0 + l], lane.fst)
+        lane_unfold(F, W, l, _lane_acc(acc, B.acc_pad, i0, l, n_live), lane.fst)
     lanes_commit(F, lanes)
     ja, w = R, 1  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
     for k in range(S.n_steps):
@@ -1339,7 +1355,7 @@ def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
         lanes_metric(F, t1, r0, lanes)
         for l in range(W):
             if F[L_SPLIT * W + l] != 0.0:  # a piece to split at its levels (about 120 steps of 5000 with backlash)
-                a = acc[i0 + l]
+                a = _lane_acc(acc, B.acc_pad, i0, l, n_live)
                 lane_fold(F, W, l, a, L.fst[l])
                 add_split(a, F[L_PIECE * W + l], F[(L_PIECE + 1) * W + l], F[(L_PIECE + 2) * W + l],
                           F[(L_XN + 1) * W + l], F[(L_PIECE + 3) * W + l], F[(L_PIECE + 4) * W + l], r0)
@@ -1347,7 +1363,7 @@ def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
         lanes_commit(F, lanes)
         w = w + 1 if w + 1 < R else 0
         ja = jb if k >= m else ja_k
-    for l in range(W):
+    for l in range(n_live):
         ist = L.ist[l]
         lane_fold(F, W, l, acc[i0 + l], L.fst[l])
         if not ist[S_FLAGS] & DIVERGED:
@@ -1359,8 +1375,9 @@ def run_block(M, S, Rw, i0, B, acc, flags, nsw, rec, lanes):
 
 @jit_lanes
 def run_population(M, S, Rw, B, acc, flags, nsw, rec):
-    """Every gain set of ``Rw`` into ``acc[i]``, ``flags[i]``, ``nsw[i]``: blocks of W_BLOCK in lock step, the rest
-    one by one (:func:`run_block`); returns the record count (a trajectory is kept for a single gain set only).
+    """Every gain set of ``Rw`` into ``acc[i]``, ``flags[i]``, ``nsw[i]``: blocks of W_BLOCK in lock step, a rest
+    of at least PAD_MIN as a padded block, a smaller one gain set by gain set (:func:`run_block`); returns the
+    record count (a trajectory is kept for a single gain set only).
 
     A gain set gets the same bits alone or in a block, wherever it sits in the
     population (tests/test_engine.py). One compiled call for the population saves
@@ -1369,10 +1386,11 @@ def run_population(M, S, Rw, B, acc, flags, nsw, rec):
     n = acc.shape[0]
     nrec = 0
     i = 0
-    while i + W_BLOCK <= n:
-        nrec = run_block(M, S, Rw, i, B, acc, flags, nsw, rec, LANES_BLOCK)
-        i += W_BLOCK
+    while n - i >= PAD_MIN:
+        n_live = min(W_BLOCK, n - i)
+        nrec = run_block(M, S, Rw, i, n_live, B, acc, flags, nsw, rec, LANES_BLOCK)
+        i += n_live
     while i < n:
-        nrec = run_block(M, S, Rw, i, B, acc, flags, nsw, rec, LANES_ONE)
+        nrec = run_block(M, S, Rw, i, 1, B, acc, flags, nsw, rec, LANES_ONE)
         i += 1
     return nrec
