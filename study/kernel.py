@@ -191,7 +191,7 @@ class Record(NamedTuple):
 
 
 class Lane(NamedTuple):
-    """One gain set's state and work arrays (allocated once by :func:`new_lane`, reset per gain set)."""
+    """One gain set's state and work arrays (views of a :class:`Block`'s lanes, reset per gain set by :func:`_start`)."""
 
     x: np.ndarray  # state at the step's start
     xn: np.ndarray  # state at the step's end
