@@ -20,6 +20,7 @@ casadi    the cross-check: CasADi's integrator with zero-crossing events,
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -154,7 +155,7 @@ class ExactEngine:
         acc = np.zeros((n, N_ACC))
         flags = np.zeros(n, np.int64)
         nsw = np.zeros(n, np.int64)
-        block = kernel.new_block(S.m, S.cap, int(M.K.max()))
+        block = _block(S, M)
         rec = new_record(0, 0)
         kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec)
         return acc, flags, nsw
@@ -163,7 +164,7 @@ class ExactEngine:
     def run_one(model, scenario, gains: np.ndarray, trajectory: bool = True) -> Trace:
         """One gain set (4,), with its trajectory at the grid and at every switch when ``trajectory``."""
         M, S, Rw = kernel_inputs(model, scenario, gains[None, :])
-        block = kernel.new_block(S.m, S.cap, int(M.K.max()))
+        block = _block(S, M)
         acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
         if not trajectory:
             kernel.run_population(M, S, Rw, block, acc, flags, nsw, new_record(0, 0))
@@ -183,6 +184,23 @@ class ExactEngine:
                    "Ts": rec.Ts[:nrec].copy(), "Tm": rec.Tm[:nrec].copy(), "u": rec.u[:nrec].copy()}
         return Trace(acc[0], int(flags[0]) & ~TRUNCATED, int(nsw[0]), signals, rec.sw_t[:ns].copy(), rec.sw_mode[:ns].copy(),
                      {"h_s": model.numerics.h})
+
+
+_blocks = threading.local()  # one kernel.Block per thread: the kernel runs without the GIL
+
+
+def _block(S, M) -> kernel.Block:
+    """This thread's work arrays for the kernel, allocated on first use for these sizes (the kernel resets every
+    lane it runs), since allocating them took about a sixth of a single simulation's Python time."""
+    key = (S.m, S.cap, int(M.K.max()))
+    cache = getattr(_blocks, "by_size", None)
+    if cache is None:
+        cache = _blocks.by_size = {}
+    if key not in cache:
+        if len(cache) > 8:  # models with other delays or degrees: keep a few
+            cache.clear()
+        cache[key] = kernel.new_block(*key)
+    return cache[key]
 
 
 def new_record(n: int, n_sw: int) -> kernel.Record:

@@ -1257,11 +1257,13 @@ def lane_unfold(F, W, l, acc, fst):
         F[(L_FST + j) * W + l] = fst[j]
 
 
-@jit_step
+@jit
 def lane_full_step(M, S, Rw, i, lane, F, W, l, acc, rec, k, ja, jb, w):
     """Lane l's step k as the scalar :func:`full_step`; its end state, rows and guards back into F.
 
-    Returns False once the state has diverged.
+    Returns False once the state has diverged. Compiled on its own, not inlined
+    into :func:`run_block`: it is rare, and inlined into both block widths it
+    doubled the kernel's compile time.
     """
     C = gain_rows(Rw, i)
     ist = lane.ist
@@ -1284,6 +1286,31 @@ def lane_full_step(M, S, Rw, i, lane, F, W, l, acc, rec, k, ja, jb, w):
     return live
 
 
+@jit
+def lane_start(M, S, C, lane, F, W, l, acc, rec, idle):
+    """Lane l at t = 0+ (:func:`_start`), its rows for its first slot, its guards, its metric rows."""
+    _start(M, S, C, lane, acc, rec)
+    if idle:
+        lane.ist[S_FLAGS] = DIVERGED
+    s = lane.ist[S_MODE]
+    load_slot(F, W, l, M, C, s)
+    for q in range(NX):
+        F[(L_XN + q) * W + l] = lane.x[q]
+    lane_guards(F, W, l, M.G, M.g0, s, lane.x, lane.xdR)
+    for j in range(4):
+        F[(L_SUM + j) * W + l] = 0.0
+    lane_unfold(F, W, l, acc, lane.fst)
+
+
+@jit
+def lane_split(F, W, l, acc, fst, r0):
+    """Lane l's metric piece that is not quiet (:func:`study.accumulator.add_split`, from its rows L_PIECE)."""
+    lane_fold(F, W, l, acc, fst)
+    add_split(acc, F[L_PIECE * W + l], F[(L_PIECE + 1) * W + l], F[(L_PIECE + 2) * W + l], F[(L_XN + 1) * W + l],
+              F[(L_PIECE + 3) * W + l], F[(L_PIECE + 4) * W + l], r0)
+    lane_unfold(F, W, l, acc, fst)
+
+
 @jit_step
 def _lane_acc(acc, pad, i0, l, n_live):
     """Lane l's accumulator: its gain set's row of ``acc``, or the block's own for an idle lane."""
@@ -1304,27 +1331,19 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
     one), and every lane's end becomes its start (:func:`lanes_commit`).
     """
     W = len(lanes)
+    Wr = W + 0  # the width as a run-time integer: the scalar pieces below are compiled once for every width
     L, F = B.lanes, B.F
     h, m, has_b, r0, bound, k_load = S.h, S.m, S.has_b, S.r0, S.bound, S.k_load
     k_end = S.n_steps - 1  # the last step may end before a whole step: always a full one
     R = m + 2
     keep = W == 1 and rec.t.shape[0] > 0
     for l in range(W):
-        lane = lane_view(L, l)
-        C = gain_rows(Rw, i0 + min(l, n_live - 1))  # an idle lane idles on a live one's rows
-        _start(M, S, C, lane, _lane_acc(acc, B.acc_pad, i0, l, n_live), rec)
-        if l >= n_live:
-            lane.ist[S_FLAGS] = DIVERGED  # skipped as a diverged lane is
-        s = lane.ist[S_MODE]
-        load_slot(F, W, l, M, C, s)
-        for q in range(NX):
-            F[(L_XN + q) * W + l] = lane.x[q]
-        lane_guards(F, W, l, M.G, M.g0, s, lane.x, lane.xdR)
-        for j in range(4):
-            F[(L_SUM + j) * W + l] = 0.0
-        lane_unfold(F, W, l, _lane_acc(acc, B.acc_pad, i0, l, n_live), lane.fst)
+        # an idle lane idles on a live one's rows, and is skipped as a diverged lane is
+        lane_start(M, S, gain_rows(Rw, i0 + min(l, n_live - 1)), lane_view(L, l), F, Wr, l,
+                   _lane_acc(acc, B.acc_pad, i0, l, n_live), rec, l >= n_live)
     lanes_commit(F, lanes)
-    ja, w = R, 1  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
+    # (np.int64: a literal 1 or 0 would type the calls below, and every piece they reach, apart, compiling each twice)
+    ja, w = R, np.int64(1)  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
     for k in range(S.n_steps):
         ja_k, jb = delayed_interval(k, m, ja, R)
         for l in range(W):
@@ -1351,15 +1370,11 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
                     _record(M.Ts0, M.Ts_row, x, ist, rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u, t1, L.ra[l, w, RV],
                             L.rb[l, w, RV], L.rb[l, w, RFR], L.rb[l, jr, RV] if jn >= 0 else 0.0, S.Tc, h)
             else:
-                lane_full_step(M, S, Rw, i0 + l, lane_view(L, l), F, W, l, acc[i0 + l], rec, k, ja_k, jb, w)
+                lane_full_step(M, S, Rw, i0 + l, lane_view(L, l), F, Wr, l, acc[i0 + l], rec, k, ja_k, jb, w)
         lanes_metric(F, t1, r0, lanes)
         for l in range(W):
             if F[L_SPLIT * W + l] != 0.0:  # a piece to split at its levels (about 120 steps of 5000 with backlash)
-                a = _lane_acc(acc, B.acc_pad, i0, l, n_live)
-                lane_fold(F, W, l, a, L.fst[l])
-                add_split(a, F[L_PIECE * W + l], F[(L_PIECE + 1) * W + l], F[(L_PIECE + 2) * W + l],
-                          F[(L_XN + 1) * W + l], F[(L_PIECE + 3) * W + l], F[(L_PIECE + 4) * W + l], r0)
-                lane_unfold(F, W, l, a, L.fst[l])
+                lane_split(F, Wr, l, _lane_acc(acc, B.acc_pad, i0, l, n_live), L.fst[l], r0)
         lanes_commit(F, lanes)
         w = w + 1 if w + 1 < R else 0
         ja = jb if k >= m else ja_k
@@ -1385,12 +1400,12 @@ def run_population(M, S, Rw, B, acc, flags, nsw, rec):
     """
     n = acc.shape[0]
     nrec = 0
-    i = 0
+    i = np.int64(0)  # not a literal 0, which would compile run_block once more for its first call
     while n - i >= PAD_MIN:
         n_live = min(W_BLOCK, n - i)
         nrec = run_block(M, S, Rw, i, n_live, B, acc, flags, nsw, rec, LANES_BLOCK)
         i += n_live
     while i < n:
-        nrec = run_block(M, S, Rw, i, 1, B, acc, flags, nsw, rec, LANES_ONE)
+        nrec = run_block(M, S, Rw, i, np.int64(1), B, acc, flags, nsw, rec, LANES_ONE)
         i += 1
     return nrec
