@@ -107,7 +107,7 @@ def slow_pieces(M, h):
     z[-1] = 1.0
     X = np.zeros((int(M.K.max()) + 1, kernel.NX))
     coef = np.zeros(int(M.K.max()) + 1)
-    pts = np.zeros(48)
+    pts = np.zeros(3 * kernel.PTS)
     out = np.zeros(kernel.NZ)
     rows = []
     for s in range(3):

@@ -207,7 +207,7 @@ class Lane(NamedTuple):
     z2: np.ndarray
     tmp: np.ndarray
     coef: np.ndarray  # a guard's polynomial
-    pts: np.ndarray  # its search's samples: points, values, slopes (48)
+    pts: np.ndarray  # its search's samples: points, values, slopes (3 PTS)
     data: np.ndarray  # Hermite data of the delayed interval
     xdd: np.ndarray
     bp: np.ndarray  # breakpoints of the inputs in a step
@@ -323,11 +323,12 @@ def _poly_root(coef, K, lo, hi):
 
 
 N_SAMPLES = 8  # intervals of the sampled search of a guard's first crossing
+PTS = 16  # the search's work (Lane.pts): points, values and slopes in rows of PTS >= N_SAMPLES + 1 entries
 
 
 @jit_step
 def _poly_at(coef, K, pts, n):
-    """p and p' at the n points ``pts[:n]`` into ``pts[16:16 + n]`` and ``pts[32:32 + n]``.
+    """p and p' at the n points ``pts[:n]`` into ``pts[PTS:PTS + n]`` and ``pts[2 PTS:2 PTS + n]``.
 
     The n Horner recurrences run side by side: one after the other, each is a
     chain of K dependent multiply-adds (K is 27 in the play), and the search's
@@ -335,21 +336,21 @@ def _poly_at(coef, K, pts, n):
     :func:`_poly` and :func:`_poly_d`, so the same bits.
     """
     for q in range(n):
-        pts[16 + q] = coef[K]
-        pts[32 + q] = K * coef[K]
+        pts[PTS + q] = coef[K]
+        pts[2 * PTS + q] = K * coef[K]
     for k in range(K - 1, -1, -1):
         c = coef[k]
         for q in range(n):
-            pts[16 + q] = pts[16 + q] * pts[q] + c
+            pts[PTS + q] = pts[PTS + q] * pts[q] + c
     for k in range(K - 1, 0, -1):
         c = k * coef[k]
         for q in range(n):
-            pts[32 + q] = pts[32 + q] * pts[q] + c
+            pts[2 * PTS + q] = pts[2 * PTS + q] * pts[q] + c
 
 
 @jit
 def _first_crossing(coef, K, dmax, eps, pts):
-    """First ``x`` in (eps, dmax] where the guard polynomial reaches zero, or -1 (``pts``: work, 48 entries).
+    """First ``x`` in (eps, dmax] where the guard polynomial reaches zero, or -1 (``pts``: work, 3 PTS entries).
 
     The polynomial is sampled at N_SAMPLES + 1 points; the first sample at or
     above zero, or the first interval with an interior maximum that may reach
@@ -359,11 +360,11 @@ def _first_crossing(coef, K, dmax, eps, pts):
     for q in range(1, N_SAMPLES + 1):
         pts[q] = eps + (dmax - eps) * q / N_SAMPLES
     _poly_at(coef, K, pts, N_SAMPLES + 1)
-    if pts[16] >= 0.0:
+    if pts[PTS] >= 0.0:
         return eps
     for q in range(1, N_SAMPLES + 1):
-        xp, vp, dp = pts[q - 1], pts[16 + q - 1], pts[32 + q - 1]
-        x, v, d = pts[q], pts[16 + q], pts[32 + q]
+        xp, vp, dp = pts[q - 1], pts[PTS + q - 1], pts[2 * PTS + q - 1]
+        x, v, d = pts[q], pts[PTS + q], pts[2 * PTS + q]
         if v >= 0.0:
             return _poly_root(coef, K, xp, x)
         # an interior maximum: does it reach zero? (skip when the Hermite bound is far below)
@@ -958,6 +959,8 @@ def _layout(*sizes):
     return (*out, off)
 
 
+# a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
+(SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
 # rows of F: the state, its end, the delayed interval's Hermite data (a then b), the guards at the step's
 # start (g0, g0', g1, g1') and at its end, the slope of wl at the end, the register entries at the end (value,
 # slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV), the quiet pieces'
@@ -967,11 +970,9 @@ def _layout(*sizes):
 # b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
 (L_X, L_XN, L_D, L_GS, L_GE, L_WL1, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_PIECE, L_PHI, L_GAM, L_AFF, L_G,
  L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR, L_SIG, N_LROWS) = _layout(
-    NX, NX, 2 * NC, 4, 4, 1, 6, 3, 4, 5, 1, 1, 5, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1, 2 * 25)
+    NX, NX, 2 * NC, 4, 4, 1, 6, 3, 4, 5, 1, 1, 5, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1, 2 * SIG_ROWS)
 SUM_SLOTS = (I_ITAE, I_IAE, I_ISE, I_ITSE)
 EXT_SLOTS = (I_WMAX, I_TPEAK, I_WMIN, I_TMIN, I_TLAST)
-# a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
-(SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
 W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; bench/bench_kernel.py)
 # a rest of at least PAD_MIN gain sets runs as a block padded with idle lanes, a smaller one gain set by gain
 # set (measured, pi, 5 s: a padded block of four took 0.85-0.95 of the time of the four alone, of three
@@ -998,7 +999,7 @@ def new_block(m, cap, kmax):
         np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, 4)),
         np.zeros((W, m + 3, 5)), np.zeros((W, m + 3, 5)), np.zeros((W, (m + 2) * cap + 8, N_KINK)),
         np.zeros((W, N_IST), np.int64), np.zeros((W, 4)),
-        np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, kmax + 1)), np.zeros((W, 48)),
+        np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, kmax + 1)), np.zeros((W, 3 * PTS)),
         np.zeros((W, 2 * NC)),
         np.zeros((W, NX)), np.zeros((W, nbp)), np.zeros((W, nbp + 1, 2 * NC)), np.zeros((W, kmax + 1, NX)),
     )
