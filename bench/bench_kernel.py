@@ -1,9 +1,9 @@
 """Where a simulation's time goes in the exact kernel (``make bench``).
 
-The kernel (:mod:`study.kernel`) runs most steps in its call-free quiet loop
-and the rest (a switch in the step, the echo of a switch ``Td`` later, the
-right limits at ``t = Td``) as a full step, whose slow part redoes the step by
-Taylor series. This bench measures, in one run, on the workload of
+The kernel (:mod:`study.kernel`) runs most steps as quiet steps, those of 8
+gain sets at once as SIMD lanes, and the rest (a switch in the step, the echo
+of a switch ``Td`` later, the right limits at ``t = Td``) as a full step of
+one gain set, whose slow part redoes the step by Taylor series. This bench measures, in one run, on the workload of
 ``bench_simulate.py`` (pi, physical backlash 1 degree, 5 s; Table 3's gains
 and 40 gain sets within +-30 % of them):
 
