@@ -91,13 +91,20 @@ def _herm_root(lo, hi, thr, y0, y1, m0, m1):
 
 
 @jit_inline
-def _add_node(acc, w, t, e):
-    """One quadrature node (weight ``w``, time ``t``, error ``e``) into the four integrals."""
+def _node_terms(w, t, e):
+    """One quadrature node's terms (weight ``w``, time ``t``, error ``e``) of ITAE, IAE, ISE and ITSE."""
     ae = abs(e)
-    acc[I_ITAE] += w * t * ae
-    acc[I_IAE] += w * ae
-    acc[I_ISE] += w * e * e
-    acc[I_ITSE] += w * t * e * e
+    return w * t * ae, w * ae, w * e * e, w * t * e * e
+
+
+@jit_inline
+def _add_node(acc, w, t, e):
+    """One quadrature node into the four integrals of ``acc``."""
+    itae, iae, ise, itse = _node_terms(w, t, e)
+    acc[I_ITAE] += itae
+    acc[I_IAE] += iae
+    acc[I_ISE] += ise
+    acc[I_ITSE] += itse
 
 
 @jit
@@ -163,12 +170,11 @@ def quiet_terms(t0, H, y0, y1, m0, m1, r0):
     for i in range(4):
         w = GL_W[i] * 0.5 * H
         t = t0 + GL_S[i] * H
-        e = r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1)
-        ae = abs(e)
-        itae += w * t * ae
-        iae += w * ae
-        ise += w * e * e
-        itse += w * t * e * e
+        a, b, c, d = _node_terms(w, t, r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1))
+        itae += a
+        iae += b
+        ise += c
+        itse += d
     return itae, iae, ise, itse
 
 

@@ -248,15 +248,6 @@ def _copy(src, dst, n):
 
 
 @jit_step
-def _dot_slot(R, s, x):
-    """Slot s of a per-slot row R (n_slots, 6) times x."""
-    v = 0.0
-    for j in range(NX):
-        v += R[s, j] * x[j]
-    return v
-
-
-@jit_step
 def _dot_row(T, s, r, x):
     """Row r of slot s of a per-slot matrix T (n_slots, n_rows, 6) times x (a guard of G, a row of A)."""
     v = 0.0
@@ -965,12 +956,12 @@ def _layout(*sizes):
 # start (g0, g0', g1, g1') and at its end, the slope of wl at the end, the register entries at the end (value,
 # slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV), the quiet pieces'
 # integrals since the lane's last fold (SUM_SLOTS), the running extremes (EXT_SLOTS), the step quiet (1.0)
-# or not, its piece to be split (1.0) or not and that piece (t0, H, y0, m0, m1); then the lane's rows: its
+# or not, its piece to be split (1.0) or not; then the lane's rows: its
 # slot's map (Phi, GamH, aff), guards (G, g0, GA, GB, Gc), row 1 of A, B, c (the slope of wl), and for a then
 # b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
-(L_X, L_XN, L_D, L_GS, L_GE, L_WL1, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_PIECE, L_PHI, L_GAM, L_AFF, L_G,
+(L_X, L_XN, L_D, L_GS, L_GE, L_WL1, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_PHI, L_GAM, L_AFF, L_G,
  L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR, L_SIG, N_LROWS) = _layout(
-    NX, NX, 2 * NC, 4, 4, 1, 6, 3, 4, 5, 1, 1, 5, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1, 2 * SIG_ROWS)
+    NX, NX, 2 * NC, 4, 4, 1, 6, 3, 4, 5, 1, 1, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1, 2 * SIG_ROWS)
 SUM_SLOTS = (I_ITAE, I_IAE, I_ISE, I_ITSE)
 EXT_SLOTS = (I_WMAX, I_TPEAK, I_WMIN, I_TMIN, I_TLAST)
 W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; bench/bench_kernel.py)
@@ -1196,9 +1187,8 @@ def lanes_metric(F, t1, r0, lanes):
 
     A quiet piece (:func:`study.accumulator.is_quiet`) adds its integrals
     (:func:`study.accumulator.quiet_terms`) and moves the extremes, as
-    :func:`study.accumulator.add_quiet` does; any other is flagged (L_SPLIT,
-    with its data in L_PIECE) for :func:`study.accumulator.add_split`. The end
-    becomes the next piece's start.
+    :func:`study.accumulator.add_quiet` does, and its end becomes the next
+    piece's start; any other is flagged (L_SPLIT) for :func:`lane_split`.
     """
     W = len(lanes)
     band = BAND * r0
@@ -1225,15 +1215,12 @@ def lanes_metric(F, t1, r0, lanes):
         F[(L_EXT + 2) * W + l] = y1 if down else F[(L_EXT + 2) * W + l]
         F[(L_EXT + 3) * W + l] = t1 if down else F[(L_EXT + 3) * W + l]
         F[(L_EXT + 4) * W + l] = t1 if out else F[(L_EXT + 4) * W + l]
-        F[L_SPLIT * W + l] = 1.0 if q & (not pq) & (H > 0.0) else 0.0
-        F[L_PIECE * W + l] = t0
-        F[(L_PIECE + 1) * W + l] = H
-        F[(L_PIECE + 2) * W + l] = y0
-        F[(L_PIECE + 3) * W + l] = m0
-        F[(L_PIECE + 4) * W + l] = m1
-        F[(L_FST + F_TPREV) * W + l] = t1 if q else t0
-        F[(L_FST + F_YPREV) * W + l] = y1 if q else y0
-        F[(L_FST + F_DYPREV) * W + l] = wl1 if q else dy0
+        split = q & (not pq) & (H > 0.0)
+        F[L_SPLIT * W + l] = 1.0 if split else 0.0
+        moves = q & (not split)  # a piece to split keeps its start for lane_split
+        F[(L_FST + F_TPREV) * W + l] = t1 if moves else t0
+        F[(L_FST + F_YPREV) * W + l] = y1 if moves else y0
+        F[(L_FST + F_DYPREV) * W + l] = wl1 if moves else dy0
 
 
 @jit_step
@@ -1304,11 +1291,17 @@ def lane_start(M, S, C, lane, F, W, l, acc, rec, idle):
 
 
 @jit
-def lane_split(F, W, l, acc, fst, r0):
-    """Lane l's metric piece that is not quiet (:func:`study.accumulator.add_split`, from its rows L_PIECE)."""
+def lane_split(F, W, l, acc, fst, t1, r0):
+    """Lane l's metric piece ``[t_prev, t1]`` that is not quiet (:func:`study.accumulator.add_split`); its end
+    becomes the next piece's start."""
     lane_fold(F, W, l, acc, fst)
-    add_split(acc, F[L_PIECE * W + l], F[(L_PIECE + 1) * W + l], F[(L_PIECE + 2) * W + l], F[(L_XN + 1) * W + l],
-              F[(L_PIECE + 3) * W + l], F[(L_PIECE + 4) * W + l], r0)
+    y1 = F[(L_XN + 1) * W + l]
+    wl1 = F[L_WL1 * W + l]
+    H = t1 - fst[F_TPREV]
+    add_split(acc, fst[F_TPREV], H, fst[F_YPREV], y1, H * fst[F_DYPREV], H * wl1, r0)
+    fst[F_TPREV] = t1
+    fst[F_YPREV] = y1
+    fst[F_DYPREV] = wl1
     lane_unfold(F, W, l, acc, fst)
 
 
@@ -1375,7 +1368,7 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
         lanes_metric(F, t1, r0, lanes)
         for l in range(W):
             if F[L_SPLIT * W + l] != 0.0:  # a piece to split at its levels (about 120 steps of 5000 with backlash)
-                lane_split(F, Wr, l, _lane_acc(acc, B.acc_pad, i0, l, n_live), L.fst[l], r0)
+                lane_split(F, Wr, l, _lane_acc(acc, B.acc_pad, i0, l, n_live), L.fst[l], t1, r0)
         lanes_commit(F, lanes)
         w = w + 1 if w + 1 < R else 0
         ja = jb if k >= m else ja_k
