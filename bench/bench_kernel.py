@@ -111,14 +111,14 @@ def slow_pieces(M, h):
     out = np.zeros(kernel.NZ)
     rows = []
     for s in range(3):
-        K = int(M.K[s])
         _series_loop(M, s, z, h, X, 10)
+        K = int(kernel.series(M.A, M.B, M.c, M.K, s, z, h, X))  # this state's degree, at most the slot's M.K[s]
         for piece, fn, args in (("Taylor series", _series_loop, (M, s, z, h, X)),
                                 ("switch search", _locate_loop, (M, s, X, K, coef, pts)),
                                 ("advance", _advance_loop, (X, K, z, out))):
             fn(*args, 10)
             t, _ = timeit(lambda fn=fn, args=args: fn(*args, N_CALLS), repeat=3)
-            rows.append({"what": f"slot {s} (mode {s - 1}), degree {K}: {piece}", "value": t / N_CALLS * 1e9,
+            rows.append({"what": f"slot {s} (mode {s - 1}), degree {K} of {M.K[s]}: {piece}", "value": t / N_CALLS * 1e9,
                          "unit": "ns"})
     return rows
 

@@ -80,6 +80,7 @@ from .accumulator import (
     mark_load_step,
     quiet_terms,
 )
+from .discretise import TAYLOR_TOL
 
 # reassociation lets LLVM overlap the short dot products (deterministic for one build: a gain set runs the
 # same code alone or in a population, so it gets the same bits); no finite-math flags, so NaN tests stay
@@ -546,13 +547,22 @@ def series(A, B, c, K, s, z, h, X):
     (``exp(M h sigma) z`` of :mod:`study.discretise`), by its recurrence
     ``(k + 1) X[k+1] = h (A X[k] + B U[k] + c [k = 0])`` with ``U[k]`` the inputs'
     quintic coefficients in z: ``36 K`` multiply-adds, the rows of the augmented
-    map are never formed. Degree ``K[s]``: every term below ``discretise.TAYLOR_TOL`` over a whole step.
+    map are never formed. Returns the degree: ``K[s]`` at most (every term of the slot's map below
+    ``discretise.TAYLOR_TOL`` over a whole step), less where this z's own terms fall below ``TAYLOR_TOL``
+    of its largest entry two in a row once the inputs have entered (the play's stiff mode, theta_d -
+    theta_b relaxing at k/c, sets the slot's degree, but has died out a few steps after a switch).
     """
     Ks = K[s]
+    scale = 0.0
+    for i in range(NZ):
+        scale = max(scale, abs(z[i]))
+    cut = TAYLOR_TOL * scale
+    last = 0.0
     for i in range(NX):
         X[0, i] = z[i]
     for k in range(Ks):
         inv = h / (k + 1)
+        top = 0.0
         for i in range(NX):
             v = c[s, i] if k == 0 else 0.0
             if k < NC:
@@ -560,6 +570,11 @@ def series(A, B, c, K, s, z, h, X):
             for j in range(NX):
                 v += A[s, i, j] * X[k, j]
             X[k + 1, i] = v * inv
+            top = max(top, abs(v * inv))
+        # past the inputs' degree the recurrence is homogeneous: two negligible terms in a row end it
+        if k >= NC and top + last <= cut:
+            return k + 1
+        last = top
     return Ks
 
 
