@@ -104,12 +104,9 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
     population; a test checks their eigenvalues against python-control's poles.
     """
     G = np.atleast_2d(np.asarray(gains, dtype=float))
-    p = param_vector(plant, 0.0)
-    mm = mode_matrices("none", variant, p)[1]
+    p, A, B, (Ap, Bp, Cp, Dp) = _loop_parts(plant, variant, pade_order)
     Ca, _Da, Cb, _Db = controller_rows("none", variant, p, G)
-    A, B = mm.A[np.ix_(_KEEP, _KEEP)], mm.B[_KEEP]
     Ca, Cb = Ca[:, _KEEP], Cb[:, _KEEP]
-    Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)
     n, npd, m = A.shape[0], Ap.shape[0], G.shape[0]
     Acl = np.zeros((m, n + 2 * npd, n + 2 * npd))
     b0, b1 = B[:, 0], B[:, 1]
@@ -121,6 +118,17 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
     Acl[:, n + npd:, :n] = Bp[None, :, :1] * Cb[:, None, :]
     Acl[:, n + npd:, n + npd:] = Ap
     return Acl
+
+
+@lru_cache(maxsize=64)
+def _loop_parts(plant, variant: str, pade_order: int):
+    """What :func:`loop_matrices` takes from the plant alone: parameters, contact A and B, the delay's realisation."""
+    p = param_vector(plant, 0.0)
+    mm = mode_matrices("none", variant, p)[1]
+    parts = (p, mm.A[np.ix_(_KEEP, _KEEP)], mm.B[_KEEP], *_pade_ss(plant.Td, pade_order))
+    for a in parts:
+        a.setflags(write=False)  # cached: shared by every call
+    return parts[0], parts[1], parts[2], parts[3:]
 
 
 def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:

@@ -167,8 +167,13 @@ def symbolic_loop(backlash_model: str, variant: str) -> SymbolicLoop:
 
 def param_vector(plant: PlantParams, alpha: float) -> np.ndarray:
     """Numeric parameter vector in ``PARAM_NAMES`` order."""
-    d = plant.as_dict()
-    return np.array([d[n] for n in PARAM_NAMES[:-1]] + [alpha], dtype=float)
+    return np.array(_param_tuple(plant, float(alpha)))
+
+
+@lru_cache(maxsize=256)
+def _param_tuple(plant: PlantParams, alpha: float) -> tuple[float, ...]:
+    d = plant.as_dict()  # a dict of the dataclass's fields: 18 us, twice a simulation without the cache
+    return tuple(float(d[n]) for n in PARAM_NAMES[:-1]) + (alpha,)
 
 
 @dataclass(frozen=True)
@@ -214,13 +219,11 @@ def _matrix_functions(backlash_model: str, variant: str):
         else:
             G, g0, rs = ca.SX.zeros(0, N_STATES), ca.SX.zeros(0, 1), ca.SX.zeros(0, 1)
         funcs[m] = ca.Function(f"mode_{m + 1}", [L.p], outs + [f0, Tsr, Ts0, G, g0, rs])
+    # dense outputs: the numeric buffers of controller_rows hold every entry, structural zeros included
     ctrl = ca.Function(
         "ctrl_rows",
         [L.p, L.gains],
-        [
-            ca.jacobian(L.a, L.x), ca.jacobian(L.a, L.r),
-            ca.jacobian(L.b, L.x), ca.jacobian(L.b, L.r),
-        ],
+        [ca.densify(ca.jacobian(sig, v)) for sig in (L.a, L.b) for v in (L.x, L.r)],
     )
     return funcs, ctrl
 
@@ -248,7 +251,8 @@ def _mode_matrices(backlash_model: str, variant: str, p: tuple) -> dict[int, Mod
 
 @lru_cache(maxsize=64)
 def _ctrl_map(backlash_model: str, variant: str, n: int):
-    return _matrix_functions(backlash_model, variant)[1].map(n)
+    """The controller rows of n gain sets, ``p`` shared (not repeated n times)."""
+    return _matrix_functions(backlash_model, variant)[1].map(n, [True, False], [False] * 4, {})
 
 
 def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.ndarray):
@@ -256,9 +260,21 @@ def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.
 
     Returns ``Ca, Da, Cb, Db`` with ``a = Ca @ x + Da * r`` and
     ``b = Cb @ x + Db * r``; shapes (n, 6), (n,), (n, 6), (n,).
+
+    Evaluated through CasADi's numeric buffers (``Function.buffer``), straight
+    from and into numpy arrays: a simulation asks for its rows twice (the
+    kernel, the linear test), and converting to and from ``DM`` cost 58 us a
+    call against 20 us (measured, one gain set).
     """
-    gains = np.atleast_2d(np.asarray(gains, dtype=float))
+    gains = np.ascontiguousarray(np.atleast_2d(np.asarray(gains, dtype=float)))
     n = gains.shape[0]
-    fm = _ctrl_map(backlash_model, variant, n)
-    Ca, Da, Cb, Db = (v.full() for v in fm(p, gains.T))
-    return Ca.reshape(n, N_STATES), Da.ravel(), Cb.reshape(n, N_STATES), Db.ravel()
+    out = (np.zeros((n, N_STATES)), np.zeros(n), np.zeros((n, N_STATES)), np.zeros(n))
+    p = np.ascontiguousarray(p, dtype=float)
+    # a buffer per call: the kernel's callers run on threads (Dask), and a buffer holds its pointers
+    buf, evaluate = _ctrl_map(backlash_model, variant, n).buffer()
+    buf.set_arg(0, memoryview(p))
+    buf.set_arg(1, memoryview(gains))  # (n, 4) row-major is CasADi's (4, n) column-major
+    for i, a in enumerate(out):
+        buf.set_res(i, memoryview(a))
+    evaluate()
+    return out
