@@ -906,8 +906,11 @@ def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     j = k - m
     s = ist[S_MODE]
     ist[S_NFULL] += 1
-    fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
-    if dmax < 1.0 or fst[F_KNEXT] < (j + 1) * h or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
+    # a short last step or an echo of a past switch is slow for sure: the slow step rewrites xn, xd and ue
+    slow = dmax < 1.0 or fst[F_KNEXT] < (j + 1) * h
+    if not slow:
+        fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
+    if slow or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
         ist[S_NSLOW] += 1
         slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec)
         s = ist[S_MODE]
