@@ -975,7 +975,7 @@ def _layout(*sizes):
 # slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV), the quiet pieces'
 # integrals since the lane's last fold (SUM_SLOTS), the running extremes (EXT_SLOTS), the step quiet (1.0)
 # or not, its piece to be split (1.0) or not; then the lane's rows: its
-# slot's map (Phi, GamH, aff), guards (G, g0, GA, GB, Gc), row 1 of A, B, c (the slope of wl), and for a then
+# slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc), row 1 of A, B, c (the slope of wl), and for a then
 # b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
 (L_X, L_XN, L_D, L_GS, L_GE, L_WL1, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_PHI, L_GAM, L_AFF, L_G,
  L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR, L_SIG, N_LROWS) = _layout(
@@ -1042,9 +1042,9 @@ def load_slot(F, W, l, M, C, s):
     for i in range(NX):
         F[(L_AFF + i) * W + l] = M.aff[s, i]
         for j in range(NX):
-            F[(L_PHI + NX * i + j) * W + l] = M.Phi[s, i, j]
+            F[(L_PHI + NX * j + i) * W + l] = M.Phi[s, i, j]
         for j in range(2 * NC):
-            F[(L_GAM + 2 * NC * i + j) * W + l] = M.GamH[s, i, j]
+            F[(L_GAM + NX * j + i) * W + l] = M.GamH[s, i, j]
     for g in range(2):
         F[(L_G0 + g) * W + l] = M.g0[s, g]
         F[(L_GC + g) * W + l] = M.Gc[s, g]
@@ -1104,24 +1104,52 @@ def _lane_signal(F, W, o, out, h):
 
 
 @jit_step
+def _map_one(F, has_b):
+    """The end state of a lane alone (W = 1), column by column: the state's rows are then SIMD vectors.
+
+    Each entry gets the same multiply-adds in the same order as in a block,
+    so the same bits; the maps' rows are stored column by column for this.
+    """
+    xn = F[L_XN:L_XN + NX]
+    for i in range(NX):
+        xn[i] = F[L_AFF + i]
+    for j in range(NC):
+        d = F[L_D + j]
+        for i in range(NX):
+            xn[i] += F[L_GAM + NX * j + i] * d
+    for j in range(NX):
+        xj = F[L_X + j]
+        for i in range(NX):
+            xn[i] += F[L_PHI + NX * j + i] * xj
+    if has_b:
+        for j in range(NC):
+            d = F[L_D + NC + j]
+            for i in range(NX):
+                xn[i] += F[L_GAM + NX * (NC + j) + i] * d
+
+
+@jit_step
 def lanes_map(F, h, has_b, lanes):
     """The quiet step of every lane: the end state, the guards and their slopes, the slope of wl, the register
     entries (rows L_XN, L_GE, L_WL1, L_REG of F)."""
     W = len(lanes)
-    for i in range(NX):
-        for l in range(W):
-            v = F[(L_AFF + i) * W + l]
-            for j in range(NC):
-                v += F[(L_GAM + 2 * NC * i + j) * W + l] * F[(L_D + j) * W + l]
-            for j in range(NX):
-                v += F[(L_PHI + NX * i + j) * W + l] * F[(L_X + j) * W + l]
-            F[(L_XN + i) * W + l] = v
-        if has_b:
+    if W == 1:
+        _map_one(F, has_b)
+    else:
+        for i in range(NX):
             for l in range(W):
-                v = F[(L_XN + i) * W + l]
+                v = F[(L_AFF + i) * W + l]
                 for j in range(NC):
-                    v += F[(L_GAM + 2 * NC * i + NC + j) * W + l] * F[(L_D + NC + j) * W + l]
+                    v += F[(L_GAM + NX * j + i) * W + l] * F[(L_D + j) * W + l]
+                for j in range(NX):
+                    v += F[(L_PHI + NX * j + i) * W + l] * F[(L_X + j) * W + l]
                 F[(L_XN + i) * W + l] = v
+            if has_b:
+                for l in range(W):
+                    v = F[(L_XN + i) * W + l]
+                    for j in range(NC):
+                        v += F[(L_GAM + NX * (NC + j) + i) * W + l] * F[(L_D + NC + j) * W + l]
+                    F[(L_XN + i) * W + l] = v
     for g in range(2):
         for l in range(W):
             u0 = F[(L_D + 3) * W + l]
