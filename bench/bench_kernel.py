@@ -13,7 +13,9 @@ and 40 gain sets within +-30 % of them):
    of steps are quiet), for gain sets in blocks of 8 SIMD lanes and for one
    alone, and from it what a full step costs on average;
 3. the pieces of a slow step alone, per mode slot (Taylor series, switch
-   search, advance), with their Taylor degree;
+   search, advance), from a state near a contact switch, with the degree its
+   series stops at (``kernel.series`` stops early where the state's own terms
+   are negligible) and the slot's largest;
 4. what numba charges to pass arrays into a compiled function: ten arrays as
    arguments, the same ten taken from a NamedTuple, one 2-D array holding
    them, and the NamedTuple again in a function compiled without numba's
