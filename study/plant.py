@@ -264,7 +264,7 @@ def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.
     Evaluated through CasADi's numeric buffers (``Function.buffer``), straight
     from and into numpy arrays: a simulation asks for its rows twice (the
     kernel, the linear test), and converting to and from ``DM`` cost 58 us a
-    call against 20 us (measured, one gain set).
+    call against 12-17 us with the buffer's own set-up (measured, one gain set).
     """
     gains = np.ascontiguousarray(np.atleast_2d(np.asarray(gains, dtype=float)))
     n = gains.shape[0]
