@@ -98,13 +98,19 @@ def _node_terms(w, t, e):
 
 
 @jit_inline
-def _add_node(acc, w, t, e):
-    """One quadrature node into the four integrals of ``acc``."""
-    itae, iae, ise, itse = _node_terms(w, t, e)
+def _add_terms(acc, terms):
+    """Terms ``(itae, iae, ise, itse)`` into the four integrals of ``acc``."""
+    itae, iae, ise, itse = terms
     acc[I_ITAE] += itae
     acc[I_IAE] += iae
     acc[I_ISE] += ise
     acc[I_ITSE] += itse
+
+
+@jit_inline
+def _add_node(acc, w, t, e):
+    """One quadrature node into the four integrals of ``acc``."""
+    _add_terms(acc, _node_terms(w, t, e))
 
 
 @jit
@@ -189,11 +195,7 @@ def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0):
         acc[I_TMIN] = t1
     if abs(r0 - y1) > BAND * r0:
         acc[I_TLAST] = t1
-    itae, iae, ise, itse = quiet_terms(t0, H, y0, y1, m0, m1, r0)
-    acc[I_ITAE] += itae
-    acc[I_IAE] += iae
-    acc[I_ISE] += ise
-    acc[I_ITSE] += itse
+    _add_terms(acc, quiet_terms(t0, H, y0, y1, m0, m1, r0))
 
 
 @jit

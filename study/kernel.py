@@ -569,8 +569,9 @@ def series(A, B, c, K, s, z, h, X):
                 v += B[s, i, 0] * z[IA + k] + B[s, i, 1] * z[IB + k]
             for j in range(NX):
                 v += A[s, i, j] * X[k, j]
-            X[k + 1, i] = v * inv
-            top = max(top, abs(v * inv))
+            xk = v * inv
+            X[k + 1, i] = xk
+            top = max(top, abs(xk))
         # past the inputs' degree the recurrence is homogeneous: two negligible terms in a row end it
         if k >= NC and top + last <= cut:
             return k + 1

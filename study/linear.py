@@ -104,7 +104,7 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
     population; a test checks their eigenvalues against python-control's poles.
     """
     G = np.atleast_2d(np.asarray(gains, dtype=float))
-    p, A, B, (Ap, Bp, Cp, Dp) = _loop_parts(plant, variant, pade_order)
+    p, A, B, Ap, Bp, Cp, Dp = _loop_parts(plant, variant, pade_order)
     Ca, _Da, Cb, _Db = controller_rows("none", variant, p, G)
     Ca, Cb = Ca[:, _KEEP], Cb[:, _KEEP]
     n, npd, m = A.shape[0], Ap.shape[0], G.shape[0]
@@ -128,7 +128,7 @@ def _loop_parts(plant, variant: str, pade_order: int):
     parts = (p, mm.A[np.ix_(_KEEP, _KEEP)], mm.B[_KEEP], *_pade_ss(plant.Td, pade_order))
     for a in parts:
         a.setflags(write=False)  # cached: shared by every call
-    return parts[0], parts[1], parts[2], parts[3:]
+    return parts
 
 
 def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
