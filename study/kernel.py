@@ -26,12 +26,15 @@ at a time:
 1. the quiet step of every lane as SIMD vectors: each lane holds its own copy
    of the rows it needs (its mode slot's maps, its gain set's controller rows)
    in one flat array ``F``, so the lanes run the same multiply-adds;
-   :func:`lanes_map` gives the end state ``x+ = Phi x + GamH U + aff``, the
-   guards' values and slopes, the slope of ``wl`` and the register entries
-   (:func:`_lane_signal`), :func:`lanes_metric` the metric piece;
-2. lane by lane, the test of a quiet step (:func:`lane_is_quiet`: the guards'
-   Hermite cubic test :func:`graze`, no echo of a past switch, smooth delayed
-   signals); a lane that fails it runs :func:`full_step` for that step:
+   :func:`lanes_gather` reads the delayed interval's data from the block's
+   registers (lane innermost), :func:`lanes_map` gives the end state
+   ``x+ = Phi x + GamH U + aff``, the guards' values and slopes, the slope of
+   ``wl`` and the register entries (:func:`_lane_signal`); :func:`lanes_quiet`
+   tests which lanes' steps stay quiet (the guards' Hermite cubic test
+   :func:`graze`, no echo of a past switch, smooth delayed signals) and
+   :func:`lanes_push` writes their register entries; :func:`lanes_metric` adds
+   the metric piece;
+2. lane by lane, a lane whose step is not quiet runs :func:`full_step` for that step:
    :func:`fast_step` and :func:`guard_test`, and :func:`slow_step` where the
    step may hold a switch or its delayed interval holds a past one: the state's
    Taylor series in the step (:func:`series`), the switch located on the
@@ -54,6 +57,9 @@ from typing import NamedTuple
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 from .accumulator import (
     BAND,
@@ -96,6 +102,42 @@ jit_alloc = nb.njit(cache=True)
 # at every block width and place (the scalar pieces they call are compiled on their own, as above)
 jit_lanes = nb.njit(cache=True, fastmath={"contract"}, nogil=True, error_model="numpy", _nrt=False)
 
+@intrinsic(prefer_literal=True)
+def _copy_vector(typingctx, dst, doff, src, soff, width):
+    """``dst[doff:doff + width] = src[soff:soff + width]`` as one vector load and store (``width`` a literal).
+
+    LLVM does not vectorise such copies between two arrays itself: it cannot
+    prove that they do not overlap, and copied them one double at a time.
+    """
+    n = width.literal_value
+
+    def codegen(context, builder, sig, args):
+        d, do, s, so, _ = args
+        dptr = builder.gep(context.make_array(sig.args[0])(context, builder, d).data, [do])
+        sptr = builder.gep(context.make_array(sig.args[2])(context, builder, s).data, [so])
+        vec = ir.VectorType(ir.DoubleType(), n).as_pointer()
+        builder.store(builder.load(builder.bitcast(sptr, vec), align=8), builder.bitcast(dptr, vec), align=8)
+        return context.get_dummy_value()
+
+    return types.void(dst, doff, src, soff, width), codegen
+
+
+@nb.njit(cache=True, inline="always", _nrt=False)
+def copy_lanes(dst, doff, src, soff, lanes):
+    """``len(lanes)`` consecutive doubles from ``src[soff]`` to ``dst[doff]``: SIMD copies for a block.
+
+    In vectors of four (AVX2): a row that the lanes' loops have just written in
+    vectors of four is then read back from the store buffer; one load of eight
+    spanning two such stores cannot be (measured: a block 4 % slower).
+    """
+    if len(lanes) == W_BLOCK:
+        for half in range(0, W_BLOCK, 4):
+            _copy_vector(dst, doff + half, src, soff + half, 4)
+    else:
+        for l in range(len(lanes)):
+            dst[doff + l] = src[soff + l]
+
+
 # layout of the augmented state z (see study.discretise): x, the two quintic inputs, 1
 NX = 6
 NC = 6  # coefficients per delayed signal
@@ -108,8 +150,8 @@ RV, RFL, RFR, RSL, RSR = range(5)
 N_KINK = 11
 # integer and float state of a lane between the pieces; S_NFULL, S_NSLOW count the full and slow steps
 # (where a simulation's time goes: bench/bench_kernel.py)
-S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW, S_STALE = range(9)
-N_IST = 9
+S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW = range(8)
+N_IST = 8
 LOADED = 3  # mode slots under a load step: slot + LOADED (study.discretise)
 F_TPREV, F_YPREV, F_DYPREV, F_KNEXT = range(4)
 
@@ -199,7 +241,9 @@ class Lane(NamedTuple):
     xd: np.ndarray  # its slope (left limit)
     xdR: np.ndarray  # slope right of the step's start
     ue: np.ndarray  # a, b and their slopes at the step's end (left limits)
-    ra: np.ndarray  # (m + 3, 5) register of a; the last entry stays zero (t < 0)
+    # (m + 3, 5) register of a for the full steps; the last entry stays zero (t < 0). The block's ``reg`` holds
+    # every entry; a full step loads the ones it reads and stores the one it writes (lane_full_step)
+    ra: np.ndarray
     rb: np.ndarray
     kinks: np.ndarray  # (KR, 11) the delayed signals at each recent switch (a ring)
     ist: np.ndarray  # S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW
@@ -971,16 +1015,19 @@ def _layout(*sizes):
 
 # a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
-# rows of F: the state, its end, the delayed interval's Hermite data (a then b), the guards at the step's
+# rows of F: the state, its end, the delayed interval's Hermite data (a then b), the one-sided slopes of a and
+# b at the new grid point (left, right: a kink there when they differ), the guards at the step's
 # start (g0, g0', g1, g1') and at its end, the slope of wl at the end, the register entries at the end (value,
-# slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV), the quiet pieces'
-# integrals since the lane's last fold (SUM_SLOTS), the running extremes (EXT_SLOTS), the step quiet (1.0)
-# or not, its piece to be split (1.0) or not; then the lane's rows: its
+# slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV) and the next echo
+# (F_KNEXT), the quiet pieces' integrals since the lane's last fold (SUM_SLOTS), the running extremes
+# (EXT_SLOTS), the step quiet (1.0) or not, its piece to be split (1.0) or not, the lane live (1.0: not
+# diverged, not idle), its slope right of the step's start stale (1.0: the last step was quiet), a guard's
+# slope turning from rising to falling in the step (1.0: a graze to test); then the lane's rows: its
 # slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc), row 1 of A, B, c (the slope of wl), and for a then
 # b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
-(L_X, L_XN, L_D, L_GS, L_GE, L_WL1, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_PHI, L_GAM, L_AFF, L_G,
- L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR, L_SIG, N_LROWS) = _layout(
-    NX, NX, 2 * NC, 4, 4, 1, 6, 3, 4, 5, 1, 1, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1, 2 * SIG_ROWS)
+(L_X, L_XN, L_D, L_KINK, L_GS, L_GE, L_WL1, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_LIVE, L_STALE, L_TURN, L_PHI,
+ L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR, L_SIG, N_LROWS) = _layout(
+    NX, NX, 2 * NC, 4, 4, 4, 1, 6, 4, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1, 2 * SIG_ROWS)
 SUM_SLOTS = (I_ITAE, I_IAE, I_ISE, I_ITSE)
 EXT_SLOTS = (I_WMAX, I_TPEAK, I_WMIN, I_TMIN, I_TLAST)
 W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; bench/bench_kernel.py)
@@ -988,6 +1035,7 @@ W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; b
 # set (measured, pi, 5 s: a padded block of four took 0.85-0.95 of the time of the four alone, of three
 # 1.07-1.12; a full block of eight 0.49 without backlash and 0.75 with it)
 PAD_MIN = 4
+REG_COLS = 10  # a block's register entry: a's five columns, then b's (reg_at)
 LANES_BLOCK = (0.0,) * W_BLOCK  # the block width as a type: len() of a tuple is a compile-time constant
 LANES_ONE = (0.0,)
 
@@ -999,6 +1047,7 @@ class Block(NamedTuple):
     lanes: Lane
     F: np.ndarray  # (N_LROWS * W_BLOCK,)
     acc_pad: np.ndarray  # (W_BLOCK, N_ACC)
+    reg: np.ndarray  # ((m + 3) * REG_COLS * W_BLOCK,) the lanes' registers, lane innermost (reg_at)
 
 
 @jit_alloc
@@ -1013,7 +1062,7 @@ def new_block(m, cap, kmax):
         np.zeros((W, 2 * NC)),
         np.zeros((W, NX)), np.zeros((W, nbp)), np.zeros((W, nbp + 1, 2 * NC)), np.zeros((W, kmax + 1, NX)),
     )
-    return Block(lanes, np.zeros(N_LROWS * W), np.zeros((W, N_ACC)))
+    return Block(lanes, np.zeros(N_LROWS * W), np.zeros((W, N_ACC)), np.zeros((m + 3) * REG_COLS * W))
 
 
 @jit_step
@@ -1064,15 +1113,26 @@ def load_slot(F, W, l, M, C, s):
 
 
 @jit_step
-def gather_inputs(F, W, l, ra, rb, ja, jb):
-    """Lane l's Hermite data of the delayed interval (right limits at ``ja``, left limits at ``jb``) into F."""
-    for o, r in ((0, ra), (NC, rb)):
-        F[(L_D + o) * W + l] = r[ja, RV]
-        F[(L_D + o + 1) * W + l] = r[ja, RFR]
-        F[(L_D + o + 2) * W + l] = r[ja, RSR]
-        F[(L_D + o + 3) * W + l] = r[jb, RV]
-        F[(L_D + o + 4) * W + l] = r[jb, RFL]
-        F[(L_D + o + 5) * W + l] = r[jb, RSL]
+def reg_at(j, sig, col, W):
+    """Offset of ring entry ``j``, signal ``sig`` (0: a, 1: b), column ``col`` of lane 0 in a block's ``reg``."""
+    return ((j * 2 + sig) * 5 + col) * W
+
+
+@jit_step
+def lanes_gather(F, reg, ja, jb, jr, lanes):
+    """Every lane's Hermite data of the delayed interval (right limits at ``ja``, left limits at ``jb``), and the
+    one-sided slopes at the new grid point (``jr``), from the block's registers into F: SIMD copies."""
+    W = len(lanes)
+    for sig in range(2):
+        o = L_D + NC * sig
+        copy_lanes(F, o * W, reg, reg_at(ja, sig, RV, W), lanes)
+        copy_lanes(F, (o + 1) * W, reg, reg_at(ja, sig, RFR, W), lanes)
+        copy_lanes(F, (o + 2) * W, reg, reg_at(ja, sig, RSR, W), lanes)
+        copy_lanes(F, (o + 3) * W, reg, reg_at(jb, sig, RV, W), lanes)
+        copy_lanes(F, (o + 4) * W, reg, reg_at(jb, sig, RFL, W), lanes)
+        copy_lanes(F, (o + 5) * W, reg, reg_at(jb, sig, RSL, W), lanes)
+        copy_lanes(F, (L_KINK + 2 * sig) * W, reg, reg_at(jr, sig, RFL, W), lanes)
+        copy_lanes(F, (L_KINK + 2 * sig + 1) * W, reg, reg_at(jr, sig, RFR, W), lanes)
 
 
 @jit_step
@@ -1194,38 +1254,76 @@ def lane_guards(F, W, l, G, g0, s, x, xd):
 
 
 @jit_step
-def lane_is_quiet(F, W, l, fst, ra, rb, jr, jn, k, m, h, bound):
-    """May lane l's step stay quiet: no echo of a past switch in its delayed interval, both guards negative with
-    no graze, smooth delayed signals at the new grid point, a bounded state."""
-    if fst[F_KNEXT] < (k - m + 1) * h:
-        return False
+def _lane_grazes(F, W, l, h):
+    """Does one of lane l's guards touch zero inside its step (:func:`graze`)?"""
     for g in range(2):
-        ge = F[(L_GE + 2 * g) * W + l]
-        if ge >= 0.0 or graze(F[(L_GS + 2 * g) * W + l], ge, F[(L_GS + 2 * g + 1) * W + l],
-                              F[(L_GE + 2 * g + 1) * W + l], h):
-            return False
-    if jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR]):
-        return False
-    return abs(F[L_XN * W + l]) <= bound and abs(F[(L_XN + 1) * W + l]) <= bound
+        if graze(F[(L_GS + 2 * g) * W + l], F[(L_GE + 2 * g) * W + l], F[(L_GS + 2 * g + 1) * W + l],
+                 F[(L_GE + 2 * g + 1) * W + l], h):
+            return True
+    return False
 
 
 @jit_step
-def _push_lane(F, W, l, o, r, w):
-    f = F[(L_REG + o + 1) * W + l]
-    sv = F[(L_REG + o + 2) * W + l]
-    r[w, RV] = F[(L_REG + o) * W + l]
-    r[w, RFL] = f
-    r[w, RFR] = f
-    r[w, RSL] = sv
-    r[w, RSR] = sv
+def lanes_quiet(F, jn, k, m, h, bound, may_be_quiet, lanes):
+    """Which lanes' steps stay quiet (row L_Q: 1.0 or 0.0; row L_STALE set for them): a live lane with no echo
+    of a past switch in its delayed interval, both guards negative with no graze, smooth delayed signals at
+    the new grid point (rows L_KINK), a bounded state.
+
+    The tests without branches run as SIMD vectors first; the graze test (:func:`graze`) only for a lane
+    where a guard's slope turns from rising to falling in the step (row L_TURN).
+    """
+    W = len(lanes)
+    t_echo = (k - m + 1) * h
+    smooth_at = jn > 0
+    for l in range(W):
+        q = may_be_quiet & (F[L_LIVE * W + l] != 0.0) & (not (F[(L_FST + F_KNEXT) * W + l] < t_echo))
+        turns = False
+        for g in range(2):
+            q = q & (not (F[(L_GE + 2 * g) * W + l] >= 0.0))
+            turns = turns | ((F[(L_GS + 2 * g + 1) * W + l] > 0.0) & (F[(L_GE + 2 * g + 1) * W + l] < 0.0))
+        kink = (F[L_KINK * W + l] != F[(L_KINK + 1) * W + l]) | (F[(L_KINK + 2) * W + l] != F[(L_KINK + 3) * W + l])
+        q = q & (not (smooth_at & kink)) & (abs(F[L_XN * W + l]) <= bound) & (abs(F[(L_XN + 1) * W + l]) <= bound)
+        F[L_Q * W + l] = 1.0 if q else 0.0
+        F[L_TURN * W + l] = 1.0 if q & turns else 0.0
+    for l in range(W):
+        if F[L_TURN * W + l] != 0.0 and _lane_grazes(F, W, l, h):
+            F[L_Q * W + l] = 0.0
+    for l in range(W):
+        F[L_STALE * W + l] = 1.0 if F[L_Q * W + l] != 0.0 else F[L_STALE * W + l]
 
 
 @jit_step
-def lane_push(F, W, l, ra, rb, w, has_b):
-    """Lane l's register entries at grid point ``w`` from its rows L_REG (a quiet step)."""
-    _push_lane(F, W, l, 0, ra, w)
-    if has_b:
-        _push_lane(F, W, l, 3, rb, w)
+def lanes_push(F, reg, w, has_b, lanes):
+    """Every lane's register entries at grid point ``w`` from its rows L_REG (left = right limits): SIMD copies.
+
+    A lane whose step is not quiet overwrites its entries after its full step (:func:`lane_full_step`).
+    """
+    W = len(lanes)
+    for sig in range(2 if has_b else 1):
+        o = L_REG + 3 * sig
+        copy_lanes(reg, reg_at(w, sig, RV, W), F, o * W, lanes)
+        copy_lanes(reg, reg_at(w, sig, RFL, W), F, (o + 1) * W, lanes)
+        copy_lanes(reg, reg_at(w, sig, RFR, W), F, (o + 1) * W, lanes)
+        copy_lanes(reg, reg_at(w, sig, RSL, W), F, (o + 2) * W, lanes)
+        copy_lanes(reg, reg_at(w, sig, RSR, W), F, (o + 2) * W, lanes)
+
+
+@jit_step
+def lane_load_entries(reg, W, l, ra, rb, entries):
+    """Lane l's register entries ``entries`` from the block's ``reg`` into its own registers ``ra``, ``rb``."""
+    for j in entries:
+        for col in range(5):
+            ra[j, col] = reg[reg_at(j, 0, col, W) + l]
+            rb[j, col] = reg[reg_at(j, 1, col, W) + l]
+
+
+@jit_step
+def lane_store_entries(reg, W, l, ra, rb, entries):
+    """Lane l's register entries ``entries`` from its own registers into the block's ``reg``."""
+    for j in entries:
+        for col in range(5):
+            reg[reg_at(j, 0, col, W) + l] = ra[j, col]
+            reg[reg_at(j, 1, col, W) + l] = rb[j, col]
 
 
 @jit_step
@@ -1273,28 +1371,29 @@ def lanes_metric(F, t1, r0, lanes):
 @jit_step
 def lane_fold(F, W, l, acc, fst):
     """Lane l's metric rows into its accumulator and ``fst``, before a scalar piece uses them: the integrals
-    since the last fold (then zeroed), the running extremes, the piece's start."""
+    since the last fold (then zeroed), the running extremes, the piece's start and the next echo."""
     for j in range(4):
         acc[SUM_SLOTS[j]] += F[(L_SUM + j) * W + l]
         F[(L_SUM + j) * W + l] = 0.0
     for j in range(5):
         acc[EXT_SLOTS[j]] = F[(L_EXT + j) * W + l]
-    for j in range(3):
+    for j in range(4):
         fst[j] = F[(L_FST + j) * W + l]
 
 
 @jit_step
 def lane_unfold(F, W, l, acc, fst):
-    """The running extremes and the piece's start back into lane l's rows, after a scalar piece."""
+    """The running extremes, the piece's start and the next echo back into lane l's rows, after a scalar piece."""
     for j in range(5):
         F[(L_EXT + j) * W + l] = acc[EXT_SLOTS[j]]
-    for j in range(3):
+    for j in range(4):
         F[(L_FST + j) * W + l] = fst[j]
 
 
 @jit
-def lane_full_step(M, S, Rw, i, lane, F, W, l, acc, rec, k, ja, jb, w):
-    """Lane l's step k as the scalar :func:`full_step`; its end state, rows and guards back into F.
+def lane_full_step(M, S, Rw, i, lane, F, reg, W, l, acc, rec, k, ja, jb, jr, w):
+    """Lane l's step k as the scalar :func:`full_step`, on its own registers (entries ``ja``, ``jb``, ``jr`` from
+    the block's ``reg``, entry ``w`` back); its end state, rows and guards back into F.
 
     Returns False once the state has diverged. Compiled on its own, not inlined
     into :func:`run_block`: it is rare, and inlined into both block widths it
@@ -1303,18 +1402,21 @@ def lane_full_step(M, S, Rw, i, lane, F, W, l, acc, rec, k, ja, jb, w):
     C = gain_rows(Rw, i)
     ist = lane.ist
     s = ist[S_MODE]
+    lane_load_entries(reg, W, l, lane.ra, lane.rb, (ja, jb, jr))
     for q in range(NX):
         lane.x[q] = F[(L_X + q) * W + l]
     lane_fold(F, W, l, acc, lane.fst)
-    if ist[S_STALE]:  # quiet steps keep no slope: the one right of this step's start, for the full step
+    if F[L_STALE * W + l] != 0.0:  # quiet steps keep no slope: the one right of this step's start, for the full step
         _deriv(M.A, M.B, M.c, s, lane.x, lane.ra[ja, RV], lane.rb[ja, RV], lane.xdR)
-        ist[S_STALE] = 0
+        F[L_STALE * W + l] = 0.0
     live = full_step(M, S, C, lane, acc, rec, k, ja, jb, w)
+    lane_store_entries(reg, W, l, lane.ra, lane.rb, (w,))
     lane_unfold(F, W, l, acc, lane.fst)
     if ist[S_MODE] != s:
         load_slot(F, W, l, M, C, ist[S_MODE])
     for q in range(NX):
         F[(L_XN + q) * W + l] = lane.x[q] if live else 0.0  # a dead lane idles on a zero state
+    F[L_LIVE * W + l] = 1.0 if live else 0.0
     lane_guards(F, W, l, M.G, M.g0, ist[S_MODE], lane.x, lane.xdR)
     if not live:
         acc[I_EEND] = S.r0 - lane.x[1]
@@ -1322,11 +1424,15 @@ def lane_full_step(M, S, Rw, i, lane, F, W, l, acc, rec, k, ja, jb, w):
 
 
 @jit
-def lane_start(M, S, C, lane, F, W, l, acc, rec, idle):
-    """Lane l at t = 0+ (:func:`_start`), its rows for its first slot, its guards, its metric rows."""
+def lane_start(M, S, C, lane, F, reg, W, l, acc, rec, idle):
+    """Lane l at t = 0+ (:func:`_start`), its registers, its rows for its first slot, its guards, its metric rows."""
     _start(M, S, C, lane, acc, rec)
+    for j in range(lane.ra.shape[0]):
+        lane_store_entries(reg, W, l, lane.ra, lane.rb, (j,))
     if idle:
         lane.ist[S_FLAGS] = DIVERGED
+    F[L_LIVE * W + l] = 0.0 if idle else 1.0
+    F[L_STALE * W + l] = 0.0
     s = lane.ist[S_MODE]
     load_slot(F, W, l, M, C, s)
     for q in range(NX):
@@ -1365,53 +1471,49 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
     trajectory is kept with W = 1 only).
 
     Each grid step: every lane's Hermite data of its delayed interval into F
-    (:func:`gather_inputs`), the quiet step of all lanes (:func:`lanes_map`), then
-    lane by lane: a quiet lane pushes its register entries (:func:`lane_push`),
-    any other runs the scalar full step (:func:`lane_full_step`); then the metric
-    pieces of the quiet lanes (:func:`lanes_metric`; those to be split, one by
-    one), and every lane's end becomes its start (:func:`lanes_commit`).
+    (:func:`lanes_gather`), the quiet step of all lanes (:func:`lanes_map`), the
+    test of which stay quiet (:func:`lanes_quiet`) and their register entries
+    (:func:`lanes_push`); then lane by lane, a live lane that is not quiet runs the
+    scalar full step (:func:`lane_full_step`); then the metric pieces of the quiet
+    lanes (:func:`lanes_metric`; those to be split, one by one), and every lane's
+    end becomes its start (:func:`lanes_commit`).
     """
     W = len(lanes)
     Wr = W + 0  # the width as a run-time integer: the scalar pieces below are compiled once for every width
-    L, F = B.lanes, B.F
+    L, F, reg = B.lanes, B.F, B.reg
     h, m, has_b, r0, bound, k_load = S.h, S.m, S.has_b, S.r0, S.bound, S.k_load
     k_end = S.n_steps - 1  # the last step may end before a whole step: always a full one
     R = m + 2
     keep = W == 1 and rec.t.shape[0] > 0
     for l in range(W):
         # an idle lane idles on a live one's rows, and is skipped as a diverged lane is
-        lane_start(M, S, gain_rows(Rw, i0 + min(l, n_live - 1)), lane_view(L, l), F, Wr, l,
+        lane_start(M, S, gain_rows(Rw, i0 + min(l, n_live - 1)), lane_view(L, l), F, B.reg, Wr, l,
                    _lane_acc(acc, B.acc_pad, i0, l, n_live), rec, l >= n_live)
     lanes_commit(F, lanes)
     # (np.int64: a literal 1 or 0 would type the calls below, and every piece they reach, apart, compiling each twice)
     ja, w = R, np.int64(1)  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
     for k in range(S.n_steps):
         ja_k, jb = delayed_interval(k, m, ja, R)
-        for l in range(W):
-            gather_inputs(F, W, l, L.ra[l], L.rb[l], ja_k, jb)
-        lanes_map(F, h, has_b, lanes)
         jn = k + 1 - m
         jr = right_limit_entry(k, m, jb, R)
+        lanes_gather(F, reg, ja_k, jb, jr, lanes)
+        lanes_map(F, h, has_b, lanes)
         # the delayed signals jump (t = Td) at the new grid point, or the load steps: a full step for all
         may_be_quiet = k < k_end and k + 1 != k_load and jn != 0
         t1 = (k + 1) * h
+        lanes_quiet(F, jn, k, m, h, bound, may_be_quiet, lanes)
+        lanes_push(F, reg, w, has_b, lanes)
         for l in range(W):
-            ist = L.ist[l]
-            F[L_Q * W + l] = 0.0
-            if ist[S_FLAGS] & DIVERGED:
-                continue
-            if may_be_quiet and lane_is_quiet(F, W, l, L.fst[l], L.ra[l], L.rb[l], jr, jn, k, m, h, bound):
-                F[L_Q * W + l] = 1.0
-                lane_push(F, W, l, L.ra[l], L.rb[l], w, has_b)
-                ist[S_STALE] = 1
+            if F[L_Q * W + l] != 0.0:
                 if keep:
                     x = L.x[l]
                     for q in range(NX):
                         x[q] = F[(L_XN + q) * W + l]
-                    _record(M.Ts0, M.Ts_row, x, ist, rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u, t1, L.ra[l, w, RV],
-                            L.rb[l, w, RV], L.rb[l, w, RFR], L.rb[l, jr, RV] if jn >= 0 else 0.0, S.Tc, h)
-            else:
-                lane_full_step(M, S, Rw, i0 + l, lane_view(L, l), F, Wr, l, acc[i0 + l], rec, k, ja_k, jb, w)
+                    _record(M.Ts0, M.Ts_row, x, L.ist[l], rec.t, rec.x, rec.mode, rec.Ts, rec.Tm, rec.u, t1,
+                            reg[reg_at(w, 0, RV, W) + l], reg[reg_at(w, 1, RV, W) + l], reg[reg_at(w, 1, RFR, W) + l],
+                            reg[reg_at(jr, 1, RV, W) + l] if jn >= 0 else 0.0, S.Tc, h)
+            elif F[L_LIVE * W + l] != 0.0:
+                lane_full_step(M, S, Rw, i0 + l, lane_view(L, l), F, reg, Wr, l, acc[i0 + l], rec, k, ja_k, jb, jr, w)
         lanes_metric(F, t1, r0, lanes)
         for l in range(W):
             if F[L_SPLIT * W + l] != 0.0:  # a piece to split at its levels (about 120 steps of 5000 with backlash)
