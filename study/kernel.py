@@ -1017,17 +1017,19 @@ def _layout(*sizes):
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
 # rows of F: the state, its end, the delayed interval's Hermite data (a then b), the one-sided slopes of a and
 # b at the new grid point (left, right: a kink there when they differ), the guards at the step's
-# start (g0, g0', g1, g1') and at its end, the slope of wl at the end, the register entries at the end (value,
+# start (g0, g0', g1, g1') and at its end (then wl and its slope, as a third guard), the register entries at the end (value,
 # slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV) and the next echo
 # (F_KNEXT), the quiet pieces' integrals since the lane's last fold (SUM_SLOTS), the running extremes
 # (EXT_SLOTS), the step quiet (1.0) or not, its piece to be split (1.0) or not, the lane live (1.0: not
 # diverged, not idle), its slope right of the step's start stale (1.0: the last step was quiet), a guard's
 # slope turning from rising to falling in the step (1.0: a graze to test); then the lane's rows: its
-# slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc), row 1 of A, B, c (the slope of wl), and for a then
-# b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
-(L_X, L_XN, L_D, L_KINK, L_GS, L_GE, L_WL1, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_LIVE, L_STALE, L_TURN, L_PHI,
- L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_AR, L_BR, L_CR, L_SIG, N_LROWS) = _layout(
-    NX, NX, 2 * NC, 4, 4, 4, 1, 6, 4, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 2 * NX, 2, 2 * NX, 4, 2, NX, 2, 1, 2 * SIG_ROWS)
+# slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc; the third is wl, its slope from row 1
+# of A, B, c: computed in the guards' loop, it runs as SIMD vectors, which a loop of its own did not), and for a
+# then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
+(L_X, L_XN, L_D, L_KINK, L_GS, L_GE, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_LIVE, L_STALE, L_TURN, L_PHI,
+ L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_SIG, N_LROWS) = _layout(
+    NX, NX, 2 * NC, 4, 4, 6, 6, 4, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 3 * NX, 3, 3 * NX, 6, 3, 2 * SIG_ROWS)
+L_WL1 = L_GE + 5  # the slope of wl at the step's end: the third guard's slope (L_GE + 4 is unused)
 SUM_SLOTS = (I_ITAE, I_IAE, I_ISE, I_ITSE)
 EXT_SLOTS = (I_WMAX, I_TPEAK, I_WMIN, I_TMIN, I_TLAST)
 W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; bench/bench_kernel.py)
@@ -1103,11 +1105,14 @@ def load_slot(F, W, l, M, C, s):
             F[(L_GA + NX * g + j) * W + l] = M.GA[s, g, j]
         for q in range(2):
             F[(L_GB + 2 * g + q) * W + l] = M.GB[s, g, q]
+    # the third guard: the slope of wl (row 1 of A, B, c); its value (rows G, g0 zero) is not used
+    F[(L_G0 + 2) * W + l] = 0.0
+    F[(L_GC + 2) * W + l] = M.c[s, 1]
     for j in range(NX):
-        F[(L_AR + j) * W + l] = M.A[s, 1, j]
-    F[(L_BR) * W + l] = M.B[s, 1, 0]
-    F[(L_BR + 1) * W + l] = M.B[s, 1, 1]
-    F[L_CR * W + l] = M.c[s, 1]
+        F[(L_G + 2 * NX + j) * W + l] = 0.0
+        F[(L_GA + 2 * NX + j) * W + l] = M.A[s, 1, j]
+    for q in range(2):
+        F[(L_GB + 4 + q) * W + l] = M.B[s, 1, q]
     _put_signal(F, W, l, L_SIG, s, C.Ca, C.Dar, C.CaA, C.CaB, C.Cac, C.CaAA, C.CaAB, C.CaAc)
     _put_signal(F, W, l, L_SIG + SIG_ROWS, s, C.Cb, C.Dbr, C.CbA, C.CbB, C.Cbc, C.CbAA, C.CbAB, C.CbAc)
 
@@ -1191,8 +1196,8 @@ def _map_one(F, has_b):
 
 @jit_step
 def lanes_map(F, h, has_b, lanes):
-    """The quiet step of every lane: the end state, the guards and their slopes, the slope of wl, the register
-    entries (rows L_XN, L_GE, L_WL1, L_REG of F)."""
+    """The quiet step of every lane: the end state, the guards and their slopes, wl and its slope (a third guard),
+    the register entries (rows L_XN, L_GE, L_REG of F)."""
     W = len(lanes)
     if W == 1:
         _map_one(F, has_b)
@@ -1211,7 +1216,7 @@ def lanes_map(F, h, has_b, lanes):
                     for j in range(NC):
                         v += F[(L_GAM + NX * (NC + j) + i) * W + l] * F[(L_D + NC + j) * W + l]
                     F[(L_XN + i) * W + l] = v
-    for g in range(2):
+    for g in range(3):
         for l in range(W):
             u0 = F[(L_D + 3) * W + l]
             u1 = F[(L_D + NC + 3) * W + l]
@@ -1223,11 +1228,6 @@ def lanes_map(F, h, has_b, lanes):
                 gd += F[(L_GA + NX * g + j) * W + l] * xv
             F[(L_GE + 2 * g) * W + l] = ge
             F[(L_GE + 2 * g + 1) * W + l] = gd
-    for l in range(W):
-        wl = F[L_CR * W + l] + F[L_BR * W + l] * F[(L_D + 3) * W + l] + F[(L_BR + 1) * W + l] * F[(L_D + NC + 3) * W + l]
-        for j in range(NX):
-            wl += F[(L_AR + j) * W + l] * F[(L_XN + j) * W + l]
-        F[L_WL1 * W + l] = wl
     _lane_signal(F, W, L_SIG, 0, h)
     if has_b:
         _lane_signal(F, W, L_SIG + SIG_ROWS, 3, h)
@@ -1253,9 +1253,10 @@ def lane_guards(F, W, l, G, g0, s, x, xd):
         F[(L_GE + 2 * g + 1) * W + l] = _dot_row(G, s, g, xd)
 
 
-@jit_step
+@jit_lanes
 def _lane_grazes(F, W, l, h):
-    """Does one of lane l's guards touch zero inside its step (:func:`graze`)?"""
+    """Does one of lane l's guards touch zero inside its step (:func:`graze`)? Rare: compiled on its own, with
+    the lanes' flags (a lane's quiet test is the same code at every block width)."""
     for g in range(2):
         if graze(F[(L_GS + 2 * g) * W + l], F[(L_GE + 2 * g) * W + l], F[(L_GS + 2 * g + 1) * W + l],
                  F[(L_GE + 2 * g + 1) * W + l], h):
