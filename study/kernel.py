@@ -1226,7 +1226,8 @@ def lanes_map(F, h, has_b, lanes):
                 xv = F[(L_XN + j) * W + l]
                 ge += F[(L_G + NX * g + j) * W + l] * xv
                 gd += F[(L_GA + NX * g + j) * W + l] * xv
-            F[(L_GE + 2 * g) * W + l] = ge
+            if W > 1 or g < 2:  # the third guard's value is unused; a lane alone skips it (W is a constant)
+                F[(L_GE + 2 * g) * W + l] = ge
             F[(L_GE + 2 * g + 1) * W + l] = gd
     _lane_signal(F, W, L_SIG, 0, h)
     if has_b:
