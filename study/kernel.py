@@ -29,10 +29,11 @@ at a time:
    :func:`lanes_gather` reads the delayed interval's data from the block's
    registers (lane innermost), :func:`lanes_map` gives the end state
    ``x+ = Phi x + GamH U + aff``, the guards' values and slopes, the slope of
-   ``wl`` and the register entries (:func:`_lane_signal`); :func:`lanes_quiet`
-   tests which lanes' steps stay quiet (the guards' Hermite cubic test
-   :func:`graze`, no echo of a past switch, smooth delayed signals) and
-   :func:`lanes_push` writes their register entries; :func:`lanes_metric` adds
+   ``wl`` (as a third guard) and the register entries (:func:`_lane_signal`);
+   :func:`lanes_quiet` tests which lanes' steps stay quiet (the guards' Hermite
+   cubic test :func:`graze`, no echo of a past switch, smooth delayed signals)
+   and :func:`lanes_push` writes every lane's register entries (a lane that is
+   not quiet overwrites its own in its full step); :func:`lanes_metric` adds
    the metric piece;
 2. lane by lane, a lane whose step is not quiet runs :func:`full_step` for that step:
    :func:`fast_step` and :func:`guard_test`, and :func:`slow_step` where the
@@ -1043,8 +1044,9 @@ LANES_ONE = (0.0,)
 
 
 class Block(NamedTuple):
-    """W_BLOCK lanes: each field of :class:`Lane` with a leading lane axis, the rows ``F``, and the accumulators
-    of the idle lanes that pad a short block."""
+    """W_BLOCK lanes: each field of :class:`Lane` with a leading lane axis, the rows ``F``, the accumulators
+    of the idle lanes that pad a short block, and the lanes' registers with the lane innermost (the quiet
+    steps' copy of record; a lane's own ``ra``, ``rb`` hold the entries its full step uses)."""
 
     lanes: Lane
     F: np.ndarray  # (N_LROWS * W_BLOCK,)
