@@ -147,6 +147,7 @@ IB = NX + NC
 NZ = NX + 2 * NC + 1
 # register columns per grid point: value, slope h*f' (left, right), curvature h^2 f'' (left, right)
 RV, RFL, RFR, RSL, RSR = range(5)
+N_RCOL = 5
 # kink columns: t, then for a and for b: value, slope left, slope right, curvature left, curvature right
 N_KINK = 11
 # integer and float state of a lane between the pieces; S_NFULL, S_NSLOW count the full and slow steps
@@ -1018,7 +1019,8 @@ def _layout(*sizes):
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
 # rows of F: the state, its end, the delayed interval's Hermite data (a then b), the one-sided slopes of a and
 # b at the new grid point (left, right: a kink there when they differ), the guards at the step's
-# start (g0, g0', g1, g1') and at its end (then wl and its slope, as a third guard), the register entries at the end (value,
+# start (g0, g0', g1, g1') and at its end (then a third guard's: its slope is wl's, its value unused), the register
+# entries at the end (value,
 # slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV) and the next echo
 # (F_KNEXT), the quiet pieces' integrals since the lane's last fold (SUM_SLOTS), the running extremes
 # (EXT_SLOTS), the step quiet (1.0) or not, its piece to be split (1.0) or not, the lane live (1.0: not
@@ -1038,7 +1040,7 @@ W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; b
 # set (measured, pi, 5 s: a padded block of four took 0.85-0.95 of the time of the four alone, of three
 # 1.07-1.12; a full block of eight 0.49 without backlash and 0.75 with it)
 PAD_MIN = 4
-REG_COLS = 10  # a block's register entry: a's five columns, then b's (reg_at)
+REG_COLS = 2 * N_RCOL  # a block's register entry: a's columns, then b's (reg_at)
 LANES_BLOCK = (0.0,) * W_BLOCK  # the block width as a type: len() of a tuple is a compile-time constant
 LANES_ONE = (0.0,)
 
@@ -1060,7 +1062,7 @@ def new_block(m, cap, kmax):
     nbp = cap + 8
     lanes = Lane(
         np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, 4)),
-        np.zeros((W, m + 3, 5)), np.zeros((W, m + 3, 5)), np.zeros((W, (m + 2) * cap + 8, N_KINK)),
+        np.zeros((W, m + 3, N_RCOL)), np.zeros((W, m + 3, N_RCOL)), np.zeros((W, (m + 2) * cap + 8, N_KINK)),
         np.zeros((W, N_IST), np.int64), np.zeros((W, 4)),
         np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, kmax + 1)), np.zeros((W, 3 * PTS)),
         np.zeros((W, 2 * NC)),
@@ -1122,7 +1124,7 @@ def load_slot(F, W, l, M, C, s):
 @jit_step
 def reg_at(j, sig, col, W):
     """Offset of ring entry ``j``, signal ``sig`` (0: a, 1: b), column ``col`` of lane 0 in a block's ``reg``."""
-    return ((j * 2 + sig) * 5 + col) * W
+    return ((j * 2 + sig) * N_RCOL + col) * W
 
 
 @jit_step
@@ -1198,8 +1200,8 @@ def _map_one(F, has_b):
 
 @jit_step
 def lanes_map(F, h, has_b, lanes):
-    """The quiet step of every lane: the end state, the guards and their slopes, wl and its slope (a third guard),
-    the register entries (rows L_XN, L_GE, L_REG of F)."""
+    """The quiet step of every lane: the end state, the guards and their slopes, the slope of wl (the third
+    guard's), the register entries (rows L_XN, L_GE, L_REG of F)."""
     W = len(lanes)
     if W == 1:
         _map_one(F, has_b)
@@ -1316,7 +1318,7 @@ def lanes_push(F, reg, w, has_b, lanes):
 def lane_load_entries(reg, W, l, ra, rb, entries):
     """Lane l's register entries ``entries`` from the block's ``reg`` into its own registers ``ra``, ``rb``."""
     for j in entries:
-        for col in range(5):
+        for col in range(N_RCOL):
             ra[j, col] = reg[reg_at(j, 0, col, W) + l]
             rb[j, col] = reg[reg_at(j, 1, col, W) + l]
 
@@ -1325,7 +1327,7 @@ def lane_load_entries(reg, W, l, ra, rb, entries):
 def lane_store_entries(reg, W, l, ra, rb, entries):
     """Lane l's register entries ``entries`` from its own registers into the block's ``reg``."""
     for j in entries:
-        for col in range(5):
+        for col in range(N_RCOL):
             reg[reg_at(j, 0, col, W) + l] = ra[j, col]
             reg[reg_at(j, 1, col, W) + l] = rb[j, col]
 
@@ -1491,7 +1493,7 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
     keep = W == 1 and rec.t.shape[0] > 0
     for l in range(W):
         # an idle lane idles on a live one's rows, and is skipped as a diverged lane is
-        lane_start(M, S, gain_rows(Rw, i0 + min(l, n_live - 1)), lane_view(L, l), F, B.reg, Wr, l,
+        lane_start(M, S, gain_rows(Rw, i0 + min(l, n_live - 1)), lane_view(L, l), F, reg, Wr, l,
                    _lane_acc(acc, B.acc_pad, i0, l, n_live), rec, l >= n_live)
     lanes_commit(F, lanes)
     # (np.int64: a literal 1 or 0 would type the calls below, and every piece they reach, apart, compiling each twice)
