@@ -342,7 +342,15 @@ def _poly_d(coef, K, x):
 
 @jit
 def _poly_root(coef, K, lo, hi):
-    """Root of a polynomial bracketed by p(lo) < 0 <= p(hi): safeguarded Newton."""
+    """Root of a polynomial bracketed by p(lo) < 0 <= p(hi): safeguarded Newton.
+
+    Returns ``hi`` with ``p(hi) >= 0`` once ``hi - lo <= 1e-15 max(1, hi)``.
+    Newton converges from one side, so the bracket's other end stays where
+    it was: once its step falls below the tolerance, the next point is half a
+    tolerance across, which closes the bracket. (Without that probe, the
+    stalled step fell back to bisection from the far end: 21 evaluations a
+    root on average, 51 at worst, instead of about 5.)
+    """
     x = hi
     for _ in range(100):
         f = _poly(coef, K, x)
@@ -350,10 +358,13 @@ def _poly_root(coef, K, lo, hi):
             hi = x
         else:
             lo = x
-        if hi - lo <= 1e-15 * max(1.0, hi):
+        tol = 1e-15 * max(1.0, hi)
+        if hi - lo <= tol:
             return hi
         d = _poly_d(coef, K, x)
         xn = x - f / d if d != 0.0 else 0.5 * (lo + hi)
+        if abs(xn - x) <= tol:
+            xn = x - 0.5 * tol if f >= 0.0 else x + 0.5 * tol
         if not (lo < xn < hi):
             xn = 0.5 * (lo + hi)
         x = xn
@@ -376,14 +387,15 @@ def _poly_at(coef, K, pts, n):
     for q in range(n):
         pts[PTS + q] = coef[K]
         pts[2 * PTS + q] = K * coef[K]
-    for k in range(K - 1, -1, -1):
+    for k in range(K - 1, 0, -1):  # the value's and the slope's recurrences side by side as well
         c = coef[k]
+        cd = k * coef[k]
         for q in range(n):
             pts[PTS + q] = pts[PTS + q] * pts[q] + c
-    for k in range(K - 1, 0, -1):
-        c = k * coef[k]
+            pts[2 * PTS + q] = pts[2 * PTS + q] * pts[q] + cd
+    if K > 0:
         for q in range(n):
-            pts[2 * PTS + q] = pts[2 * PTS + q] * pts[q] + c
+            pts[PTS + q] = pts[PTS + q] * pts[q] + coef[0]
 
 
 @jit
@@ -627,12 +639,16 @@ def series(A, B, c, K, s, z, h, X):
 
 @jit_step
 def advance(X, K, z, delta, out):
-    """The augmented state ``delta`` steps on: the state from its series X, the inputs by a polynomial shift."""
+    """The augmented state ``delta`` steps on: the state from its series X, the inputs by a polynomial shift.
+
+    The six Horner recurrences run side by side (the degree outside, the state's entries inside): each is a
+    chain of K dependent multiply-adds, so one after the other took their latency six times.
+    """
     for i in range(NX):
-        v = X[K, i]
-        for k in range(K - 1, -1, -1):
-            v = v * delta + X[k, i]
-        out[i] = v
+        out[i] = X[K, i]
+    for k in range(K - 1, -1, -1):
+        for i in range(NX):
+            out[i] = out[i] * delta + X[k, i]
     for o in (IA, IB):
         # moving coefficients: d_i(delta) = sum_j C(j, i) c_j delta^(j - i)
         for i in range(NC):
