@@ -614,24 +614,51 @@ def series(A, B, c, K, s, z, h, X):
     scale = 0.0
     for i in range(NZ):
         scale = max(scale, abs(z[i]))
-    cut = TAYLOR_TOL * scale
     last = 0.0
     for i in range(NX):
         X[0, i] = z[i]
-    for k in range(Ks):
+    for k in range(min(NC, Ks)):  # the inputs' terms
         inv = h / (k + 1)
         top = 0.0
         for i in range(NX):
             v = c[s, i] if k == 0 else 0.0
-            if k < NC:
-                v += B[s, i, 0] * z[IA + k] + B[s, i, 1] * z[IB + k]
+            v += B[s, i, 0] * z[IA + k] + B[s, i, 1] * z[IB + k]
             for j in range(NX):
                 v += A[s, i, j] * X[k, j]
             xk = v * inv
             X[k + 1, i] = xk
             top = max(top, abs(xk))
-        # past the inputs' degree the recurrence is homogeneous: two negligible terms in a row end it
-        if k >= NC and top + last <= cut:
+        last = top
+    return _free_terms(A[s], X, NC, Ks, h, TAYLOR_TOL * scale, last) if Ks > NC else Ks
+
+
+@jit_step
+def _row_term(a, i, x, inv):
+    """Entry i of the next free term, ``inv A x``."""
+    v = 0.0
+    for j in range(NX):
+        v += a[i, j] * x[j]
+    return v * inv
+
+
+@jit_step
+def _free_terms(a, X, k0, Ks, h, cut, last):
+    """The series' terms from degree ``k0`` on, past the inputs' degree: ``(k + 1) X[k+1] = h A X[k]``; two
+    negligible terms in a row (below ``cut``) end it. Returns the degree.
+
+    The term is carried in a tuple (registers) from one degree to the next: read back from X, each degree
+    waited for its own stores (about 20 % of the series' time).
+    """
+    x = (X[k0, 0], X[k0, 1], X[k0, 2], X[k0, 3], X[k0, 4], X[k0, 5])
+    for k in range(k0, Ks):
+        inv = h / (k + 1)
+        x = (_row_term(a, 0, x, inv), _row_term(a, 1, x, inv), _row_term(a, 2, x, inv), _row_term(a, 3, x, inv),
+             _row_term(a, 4, x, inv), _row_term(a, 5, x, inv))
+        top = 0.0
+        for i in range(NX):
+            X[k + 1, i] = x[i]
+            top = max(top, abs(x[i]))
+        if top + last <= cut:
             return k + 1
         last = top
     return Ks
