@@ -137,8 +137,25 @@ def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
 
 
 def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
-    """Largest real part of the contact-loop poles of many gain sets (shape (n, 4)) at once."""
-    return np.linalg.eigvals(loop_matrices(plant, variant, gains, pade_order)).real.max(axis=1)
+    """Largest real part of the contact-loop poles of many gain sets (shape (n, 4)) at once.
+
+    Where no gain set drives the delay of ``b`` (variant ``pi`` has no ``b``
+    output), its states form a block of their own, with the Pade
+    approximant's poles: the eigenvalues are those of the rest and of that
+    block (10 x 10 and 5 x 5 instead of 15 x 15, a third of the time).
+    """
+    Acl = loop_matrices(plant, variant, gains, pade_order)
+    npd = pade_order
+    if not Acl[:, -npd:, :-npd].any():
+        rest = np.linalg.eigvals(Acl[:, :-npd, :-npd]).real.max(axis=1)
+        return np.maximum(rest, _pade_max_real(plant.Td, pade_order))
+    return np.linalg.eigvals(Acl).real.max(axis=1)
+
+
+@lru_cache(maxsize=16)
+def _pade_max_real(Td: float, order: int) -> float:
+    """Largest real part of the poles of the delay's Pade approximant, 1/s."""
+    return float(np.linalg.eigvals(_pade_ss(Td, order)[0]).real.max())
 
 
 def poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:

@@ -79,6 +79,20 @@ def test_batched_pole_check_matches_single(model):
         assert np.allclose(batched, single, rtol=1e-9, atol=1e-9)
 
 
+def test_pole_check_without_b_splits_off_the_undriven_delay(model):
+    """For pi, the delay of b is undriven: its block's poles and the rest's are the whole loop's."""
+    rng = np.random.default_rng(4)
+    G = np.array(PAPER_GAINS) * rng.uniform(0.3, 3.0, size=(25, 4))
+    Acl = linear.loop_matrices(model.plant, "pi", G)
+    assert not Acl[:, -linear.PADE_ORDER:, :-linear.PADE_ORDER].any()
+    whole = np.linalg.eigvals(Acl).real.max(axis=1)
+    assert np.allclose(linear.max_real_poles(model.plant, "pi", G), whole, rtol=1e-10, atol=1e-10)
+    assert np.array_equal(linear.max_real_poles(model.plant, "pi", G) < 0, whole < 0)
+    # the other variants drive both delays: the whole matrix, as before
+    assert Acl.shape[1] == linear.loop_matrices(model.plant, "parallel", G).shape[1]
+    assert linear.loop_matrices(model.plant, "parallel", G)[:, -linear.PADE_ORDER:, :-linear.PADE_ORDER].any()
+
+
 @pytest.mark.parametrize("order", [1, 3, 5, 7])
 def test_pade_closed_form_is_python_controls(order):
     """The stability test's own Pade coefficients equal python-control's (realisation: the poles test above)."""
