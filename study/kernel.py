@@ -728,8 +728,10 @@ def locate_switch(G, g0, ng, s, X, K, rem, coef, pts):
         Ke = K
         while Ke > 3 and abs(coef[Ke]) <= 1e-14 * cmax:  # far below discretise.TAYLOR_TOL
             Ke -= 1
-        # a guard starts at zero right after a switch: look just past it
-        eps = 1e-9 * rem
+        # a guard starts at zero right after a switch: look just past it, by a fixed fraction of the step (not of
+        # what is left of it: the guard entered at a grazing contact starts with a slope at the rounding level,
+        # and only far enough past the start does its curvature outweigh that)
+        eps = min(1e-9, 0.5 * rem)
         if _stays_negative(coef, Ke, eps, rem, cmax):
             continue
         xr = _first_crossing(coef, Ke, rem, eps, pts)

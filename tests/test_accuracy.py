@@ -91,3 +91,41 @@ def test_half_play_reading_matches_oracle(bm):
     o = simulate_oracle(MODEL.plant.as_dict(), "pi", PAPER, bm, math.radians(1.0), 5.0, max_step=MODEL.plant.Td)
     assert r.metrics["itae"] == pytest.approx(o.metrics["itae"], rel=1e-6)
     assert r.metrics["n_switches"] == len(o.switch_times)
+
+
+# Three sampled plants of the report's Monte Carlo (Table 1 +-20 %, physical backlash 1 degree) where the
+# play is entered at a grazing contact: the contact torque and the relative speed pass zero together, so
+# the play's guard starts with a slope at the rounding level. Before the switch search looked a fixed
+# fraction of a step past the start, two of them got switches the oracle does not have (242 for 240, 5
+# for 3), and the third switched back and forth at one instant (363 for 347, chattering).
+GRAZING = {
+    "pi-optimum": ("pi", dict(Jm=0.41630379237211, Jl=5.1595763415004, bm=0.11989204648569668,
+                              bl=0.8691073654140862, k=3904.45620518588, b=1.0088285028016826,
+                              Td=0.006421925028515103, Tc=0.00449589461182301),
+                   (53.86797029114629, 9.875824685690922, 10.396635979336388, 1.3185738596442282)),
+    "parallel-table3": ("parallel", dict(Jm=0.4212314008971445, Jl=6.045231680441744, bm=0.09267016839990667,
+                                         bl=0.9458702177451002, k=2948.0132582507863, b=0.9375273254664127,
+                                         Td=0.00569122356889993, Tc=0.0034607583261124283), PAPER),
+    "feedback-optimum": ("feedback", dict(Jm=0.39242995589798824, Jl=5.257680431885699, bm=0.09219425297453737,
+                                          bl=1.1880353824599283, k=3246.0199778696765, b=1.096048448536339,
+                                          Td=0.006316399464694526, Tc=0.0035739676169676236),
+                         (84.66670114767365, 14.816151622945625, 0.015514119299513851, 0.3740573123130343)),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", GRAZING)
+def test_grazing_contacts_match_oracle(name):
+    from study.model_spec import with_plant
+
+    variant, plant, gains = GRAZING[name]
+    model = with_plant(MODEL, **plant)
+    r = study.simulate(model, variant, gains, "physical")
+    o = simulate_oracle(model.plant.as_dict(), variant, gains, "physical", study.alpha_rad(1.0), 5.0,
+                        max_step=model.plant.Td)
+    assert not r.metrics["chattering"]
+    assert r.metrics["n_switches"] == len(o.switch_times)
+    assert list(r.switch_modes) == list(o.modes)
+    assert np.max(np.abs(r.switch_times - o.switch_times)) < 1e-5
+    for k in INTEGRALS:
+        assert r.metrics[k] == pytest.approx(o.metrics[k], rel=1e-6), k
