@@ -62,6 +62,19 @@ def md_table(df: pd.DataFrame, columns: dict[str, tuple[str, str]]) -> str:
     return "\n".join(lines)
 
 
+def active_gains_only(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with the gains its row's ``variant`` ignores (:data:`study.report.tables.ACTIVE_GENES`: pi has no
+    compensator, so ``kp1`` and ``kd1``) set missing, so that a table shows ``-`` where any value would do."""
+    out = df.copy()
+    for g in T.GENES:
+        idle = ~out["variant"].map(lambda v, g=g: g in T.ACTIVE_GENES.get(v, T.GENES)).astype(bool)
+        out[g] = out[g].where(~idle, np.nan)
+    return out
+
+
+IDLE_GAINS_NOTE = "a `-` marks a gain the variant ignores: pi has no compensator, so no kp1 or kd1"
+
+
 def figure(name: str, caption: str, anchor: str | None = None) -> str:
     a = f'<a id="{anchor}"></a>\n\n' if anchor else ""
     return f"{a}![{caption}](figures/{name}.png)\n\n*{caption}* ([SVG](figures/{name}.svg))\n"
@@ -482,8 +495,8 @@ def baselines_section(model: Model, t: dict) -> str:
         _stall_sentence(summary),
         "Best known per variant, over every run of every campaign "
         "([`tables/best_known.csv`](tables/best_known.csv)); these are the *reproduced optimum* of the Fig. 4 "
-        "reproductions:\n",
-        md_table(t["best_known"], {"variant": ("variant", ""), "itae": ("ITAE", ".6f"),
+        f"reproductions ({IDLE_GAINS_NOTE}):\n",
+        md_table(active_gains_only(t["best_known"]), {"variant": ("variant", ""), "itae": ("ITAE", ".6f"),
                                    "overshoot_pct": ("overshoot %", ".3f"), "rise_time_s": ("rise (s)", ".3f"),
                                    "kp": ("kp", ".5g"), "ki": ("ki", ".5g"), "kp1": ("kp1", ".5g"),
                                    "kd1": ("kd1", ".5g"), "campaign": ("found by", ""),
@@ -606,8 +619,8 @@ def _beyond_intro(model: Model, t: dict, prov: dict) -> str:
         + f", with the model's backlash ({model.backlash_model}, {model.backlash_deg:g} deg) and horizon "
         f"({model.horizon:g} s) unless said otherwise. Sizes, seeds and budgets: "
         "[`tables/beyond_config.csv`](tables/beyond_config.csv)"
-        + (f"; the stage ran in {sec:.0f} s." if sec is not None else ".") + "\n",
-        md_table(sets, {"set": ("gain set", ""), "kp": ("kp", ".5g"), "ki": ("ki", ".5g"), "kp1": ("kp1", ".5g"),
+        + (f"; the stage ran in {sec:.0f} s" if sec is not None else "") + f" ({IDLE_GAINS_NOTE}).\n",
+        md_table(active_gains_only(sets), {"set": ("gain set", ""), "kp": ("kp", ".5g"), "ki": ("ki", ".5g"), "kp1": ("kp1", ".5g"),
                         "kd1": ("kd1", ".5g")}) + "\n"])
 
 
@@ -825,8 +838,8 @@ def _beyond_tuning(t: dict, prov: dict) -> str:
          f"the mean (or the worst) ITAE over {c['n_tune']} plants drawn as in the Monte Carlo (seed "
          f"{c['tuning_seed']}), with the overshoot limit on every one of them; nominal tuning uses Table 1 alone. "
          f"All are judged on {c['n_holdout']} fresh plants (seed {c['holdout_seed']}) "
-         "([`tables/beyond_robust_tuning.csv`](tables/beyond_robust_tuning.csv)):\n",
-         md_table(rt_, {"name": ("tuning", ""), "kp": ("kp", ".4g"), "ki": ("ki", ".4g"), "kp1": ("kp1", ".4g"),
+         f"([`tables/beyond_robust_tuning.csv`](tables/beyond_robust_tuning.csv); {IDLE_GAINS_NOTE}):\n",
+         md_table(active_gains_only(rt_), {"name": ("tuning", ""), "kp": ("kp", ".4g"), "ki": ("ki", ".4g"), "kp1": ("kp1", ".4g"),
                         "kd1": ("kd1", ".4g"), "share_stable": ("held-out stable", ".3f"),
                         "share_feasible": ("held-out feasible", ".3f"), "itae_mean": ("mean ITAE", ".4f"),
                         "itae_worst": ("worst ITAE", ".4f"), "overshoot_pct_worst": ("worst overshoot %", ".2f"),
