@@ -129,3 +129,29 @@ def test_grazing_contacts_match_oracle(name):
     assert np.max(np.abs(r.switch_times - o.switch_times)) < 1e-5
     for k in INTEGRALS:
         assert r.metrics[k] == pytest.approx(o.metrics[k], rel=1e-6), k
+
+
+# A sampled plant of the report's Monte Carlo where parallel's optimum ends in a small limit cycle (487
+# switches): the switch count is exact, but ITAE is 4.2e-6 off the oracle's, above the contract. The error
+# scales as h^4 (2.9e-7 at h = Td/12): the cubic Hermite quadrature of wl. Kept as a strict xfail, so that
+# the fix (a quintic piece of wl) turns it into a failure to be promoted to a plain test.
+LIMIT_CYCLE = ("parallel", dict(Jm=0.3527197234651751, Jl=5.808805418682744, bm=0.0833981226729795,
+                                bl=1.0572726313022809, k=3823.001069800151, b=0.8365477204489637,
+                                Td=0.005435454355035351, Tc=0.003625731702111651),
+               (66.49326436405293, 15.251396611370609, 16.772538775948423, 0.3992094339383818))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="ITAE of a limit-cycling response: cubic quadrature of wl, h^4 (README)")
+def test_limit_cycling_response_meets_the_itae_contract():
+    from study.model_spec import with_plant
+
+    variant, plant, gains = LIMIT_CYCLE
+    model = with_plant(MODEL, **plant)
+    r = study.simulate(model, variant, gains, "physical", trajectory=False)
+    o = simulate_oracle(model.plant.as_dict(), variant, gains, "physical", study.alpha_rad(1.0), 5.0,
+                        max_step=model.plant.Td)
+    assert r.metrics["n_switches"] == len(o.switch_times)
+    for k in ("iae", "ise", "itse"):
+        assert r.metrics[k] == pytest.approx(o.metrics[k], rel=1e-6), k
+    assert r.metrics["itae"] == pytest.approx(o.metrics["itae"], rel=1e-6)
