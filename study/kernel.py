@@ -649,7 +649,7 @@ def _free_terms(a, X, k0, Ks, h, cut, last):
     The term is carried in a tuple (registers) from one degree to the next: read back from X, each degree
     waited for its own stores (about 20 % of the series' time).
     """
-    x = (X[k0, 0], X[k0, 1], X[k0, 2], X[k0, 3], X[k0, 4], X[k0, 5])
+    x = (X[k0, 0], X[k0, 1], X[k0, 2], X[k0, 3], X[k0, 4], X[k0, 5])  # NX entries, written out (a tuple)
     for k in range(k0, Ks):
         inv = h / (k + 1)
         x = (_row_term(a, 0, x, inv), _row_term(a, 1, x, inv), _row_term(a, 2, x, inv), _row_term(a, 3, x, inv),
@@ -662,6 +662,9 @@ def _free_terms(a, X, k0, Ks, h, cut, last):
             return k + 1
         last = top
     return Ks
+
+
+assert NX == 6, "_free_terms writes the state's six entries out"
 
 
 @jit_step
@@ -1154,11 +1157,9 @@ def load_slot(F, W, l, M, C, s):
             F[(L_GA + NX * g + j) * W + l] = M.GA[s, g, j]
         for q in range(2):
             F[(L_GB + 2 * g + q) * W + l] = M.GB[s, g, q]
-    # the third guard: the slope of wl (row 1 of A, B, c); its value (rows G, g0 zero) is not used
-    F[(L_G0 + 2) * W + l] = 0.0
+    # the third guard: the slope of wl (row 1 of A, B, c); its value is not used (rows G, g0 zero: lane_start)
     F[(L_GC + 2) * W + l] = M.c[s, 1]
     for j in range(NX):
-        F[(L_G + 2 * NX + j) * W + l] = 0.0
         F[(L_GA + 2 * NX + j) * W + l] = M.A[s, 1, j]
     for q in range(2):
         F[(L_GB + 4 + q) * W + l] = M.B[s, 1, q]
@@ -1484,6 +1485,9 @@ def lane_start(M, S, C, lane, F, reg, W, l, acc, rec, idle):
         lane.ist[S_FLAGS] = DIVERGED
     F[L_LIVE * W + l] = 0.0 if idle else 1.0
     F[L_STALE * W + l] = 0.0
+    F[(L_G0 + 2) * W + l] = 0.0  # the third guard's value rows, unused (load_slot)
+    for j in range(NX):
+        F[(L_G + 2 * NX + j) * W + l] = 0.0
     s = lane.ist[S_MODE]
     load_slot(F, W, l, M, C, s)
     for q in range(NX):

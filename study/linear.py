@@ -142,7 +142,7 @@ def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> 
     Where no gain set drives the delay of ``b`` (variant ``pi`` has no ``b``
     output), its states form a block of their own, with the Pade
     approximant's poles: the eigenvalues are those of the rest and of that
-    block (10 x 10 and 5 x 5 instead of 15 x 15, a third of the time).
+    block (10 x 10 and a cached 5 x 5 instead of 15 x 15: two thirds of the time).
     """
     Acl = loop_matrices(plant, variant, gains, pade_order)
     npd = pade_order

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import study
+from study.model_spec import with_plant
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from oracle import simulate_oracle  # noqa: E402
@@ -113,16 +114,19 @@ GRAZING = {
 }
 
 
+def engine_and_oracle(variant, plant, gains, trajectory=True):
+    """The engine and the oracle on a sampled plant (Table 1's keys), physical backlash 1 degree, 5 s."""
+    model = with_plant(MODEL, **plant)
+    r = study.simulate(model, variant, gains, "physical", trajectory=trajectory)
+    o = simulate_oracle(model.plant.as_dict(), variant, gains, "physical", study.alpha_rad(1.0), 5.0,
+                        max_step=model.plant.Td)
+    return r, o
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", GRAZING)
 def test_grazing_contacts_match_oracle(name):
-    from study.model_spec import with_plant
-
-    variant, plant, gains = GRAZING[name]
-    model = with_plant(MODEL, **plant)
-    r = study.simulate(model, variant, gains, "physical")
-    o = simulate_oracle(model.plant.as_dict(), variant, gains, "physical", study.alpha_rad(1.0), 5.0,
-                        max_step=model.plant.Td)
+    r, o = engine_and_oracle(*GRAZING[name])
     assert not r.metrics["chattering"]
     assert r.metrics["n_switches"] == len(o.switch_times)
     assert list(r.switch_modes) == list(o.modes)
@@ -144,13 +148,7 @@ LIMIT_CYCLE = ("parallel", dict(Jm=0.3527197234651751, Jl=5.808805418682744, bm=
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="ITAE of a limit-cycling response: cubic quadrature of wl, h^4 (README)")
 def test_limit_cycling_response_meets_the_itae_contract():
-    from study.model_spec import with_plant
-
-    variant, plant, gains = LIMIT_CYCLE
-    model = with_plant(MODEL, **plant)
-    r = study.simulate(model, variant, gains, "physical", trajectory=False)
-    o = simulate_oracle(model.plant.as_dict(), variant, gains, "physical", study.alpha_rad(1.0), 5.0,
-                        max_step=model.plant.Td)
+    r, o = engine_and_oracle(*LIMIT_CYCLE, trajectory=False)
     assert r.metrics["n_switches"] == len(o.switch_times)
     for k in ("iae", "ise", "itse"):
         assert r.metrics[k] == pytest.approx(o.metrics[k], rel=1e-6), k
