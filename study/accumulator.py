@@ -1,13 +1,22 @@
 """The metric accumulator of SPEC section 7, shared by every engine.
 
-An engine hands the load speed ``wl`` over as a piecewise cubic Hermite curve
-(values and one-sided slopes at each node: the grid and every switch);
-:func:`accumulate` adds one piece to an accumulator ``acc`` exactly for that
-curve: the integrals by 4-point Gauss-Legendre quadrature (exact for a cubic
-times time, squared) on pieces split at every zero of the error, the first
-crossings of 10 % and 90 % of ``r0``, the last exit from the 2 % band and the
-peak from the cubic's roots and critical points. :mod:`study.metrics` turns an
-accumulator into the SPEC metrics.
+An engine hands the load speed ``wl`` over as a piecewise Hermite curve:
+values, one-sided slopes and one-sided curvatures at each node (the grid and
+every switch), a quintic piece between two nodes (:func:`accumulate`; the
+exact engine); or values and slopes alone, a cubic piece (:func:`accumulate_cubic`;
+sampled data, the CasADi engine's fine grid). A quintic piece is the cubic
+Hermite piece plus a bump ``s^2 (1-s)^2 ((1-s) p0 + s p1)`` that leaves the
+ends' values and slopes alone and sets the curvatures (:func:`bump`), so
+a cubic is the bump-free case and both go through the same code. The
+interpolation error of ``wl`` falls from h^4 (cubic) to h^6 (quintic).
+
+Each piece is added to an accumulator ``acc`` exactly for that curve: the
+integrals by 4-point Gauss-Legendre quadrature (exact for ITAE and IAE of a
+quintic; ISE and ITSE to the quadrature's h^8 term) on pieces split at every
+zero of the error, the first crossings of 10 % and 90 % of ``r0``, the last
+exit from the 2 % band and the peak from the curve's roots and critical
+points (the cubic's, refined on the quintic by Newton steps). :mod:`study.metrics`
+turns an accumulator into the SPEC metrics.
 
 The thresholds of SPEC section 7 are written here once: :data:`BAND` (2 %
 settling band), :data:`RISE_LO` and :data:`RISE_HI` (10 % and 90 %).
@@ -35,11 +44,11 @@ GL_S = 0.5 + 0.5 * GL_X  # nodes on [0, 1]
 
 
 def _basis(sv):
-    s2, s3 = sv * sv, sv * sv * sv
-    return np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + sv, -2 * s3 + 3 * s2, s3 - s2])
+    s2, s3, u = sv * sv, sv * sv * sv, 1.0 - sv
+    return np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + sv, -2 * s3 + 3 * s2, s3 - s2, s2 * u ** 3, s3 * u * u])
 
 
-GL_B = np.stack([_basis(sv) for sv in GL_S])  # (4 nodes, 4 Hermite basis values)
+GL_B = np.stack([_basis(sv) for sv in GL_S])  # (4 nodes, 6 basis values: y0, m0, y1, m1, then the bump's p0, p1)
 
 # reassociation lets LLVM overlap the short dot products and vectorise lane loops (deterministic for
 # one build); no finite-math flags, so NaN tests stay valid. error_model "numpy": a division by zero
@@ -59,26 +68,46 @@ def herm(s, y0, y1, m0, m1):
     return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * m1
 
 
+@jit_inline
+def bump(y0, y1, m0, m1, k0, k1):
+    """The bump ``(p0, p1)`` that turns the cubic Hermite piece into the quintic with scaled curvatures ``k0, k1``.
+
+    ``m`` are slopes times the piece's length H, ``k`` curvatures times H^2; the
+    cubic's own curvatures at the ends are ``p''(0)`` and ``p''(1)`` below, the
+    bump's ``2 p0`` and ``2 p1``.
+    """
+    return 0.5 * (k0 - (-6 * y0 - 4 * m0 + 6 * y1 - 2 * m1)), 0.5 * (k1 - (6 * y0 + 2 * m0 - 6 * y1 + 4 * m1))
+
+
+@jit_inline
+def herm5(s, y0, y1, m0, m1, p0, p1):
+    """The quintic: cubic Hermite curve plus the bump ``s^2 (1-s)^2 ((1-s) p0 + s p1)``."""
+    u = 1.0 - s
+    return herm(s, y0, y1, m0, m1) + s * s * u * u * (u * p0 + s * p1)
+
+
 @jit
-def _herm_d(s, y0, y1, m0, m1):
+def _herm5_d(s, y0, y1, m0, m1, p0, p1):
     s2 = s * s
-    return (6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * y1 + (3 * s2 - 2 * s) * m1
+    u = 1.0 - s
+    return ((6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * y1 + (3 * s2 - 2 * s) * m1
+            + p0 * s * u * u * (2 * u - 3 * s) + p1 * s2 * u * (3 * u - 2 * s))
 
 
 @jit
-def _herm_root(lo, hi, thr, y0, y1, m0, m1):
-    """Root of the Hermite cubic minus ``thr`` on a monotone bracket [lo, hi]: safeguarded Newton."""
-    flo = herm(lo, y0, y1, m0, m1) - thr
+def _herm_root(lo, hi, thr, y0, y1, m0, m1, p0, p1):
+    """Root of the quintic minus ``thr`` on a monotone bracket [lo, hi]: safeguarded Newton."""
+    flo = herm5(lo, y0, y1, m0, m1, p0, p1) - thr
     x = 0.5 * (lo + hi)
     for _ in range(80):
-        f = herm(x, y0, y1, m0, m1) - thr
+        f = herm5(x, y0, y1, m0, m1, p0, p1) - thr
         if f == 0.0:
             return x
         if (f < 0) == (flo < 0):
             lo, flo = x, f
         else:
             hi = x
-        d = _herm_d(x, y0, y1, m0, m1)
+        d = _herm5_d(x, y0, y1, m0, m1, p0, p1)
         xn = x - f / d if d != 0.0 else 0.5 * (lo + hi)
         if not (lo < xn < hi):
             xn = 0.5 * (lo + hi)
@@ -114,7 +143,7 @@ def _add_node(acc, w, t, e):
 
 
 @jit
-def _integrate(acc, t0, H, u, v, y0, y1, m0, m1, r0):
+def _integrate(acc, t0, H, u, v, y0, y1, m0, m1, p0, p1, r0):
     """Gauss-Legendre on the sub-interval [u, v] of a piece where the error keeps its sign."""
     half = 0.5 * (v - u)
     mid = 0.5 * (u + v)
@@ -122,14 +151,15 @@ def _integrate(acc, t0, H, u, v, y0, y1, m0, m1, r0):
         s = mid + half * GL_X[i]
         w = GL_W[i] * half * H
         t = t0 + s * H
-        _add_node(acc, w, t, r0 - herm(s, y0, y1, m0, m1))
+        _add_node(acc, w, t, r0 - herm5(s, y0, y1, m0, m1, p0, p1))
 
 
 @jit_inline
 def is_quiet(y0, y1, m0, m1, r0):
     """A monotone piece with no level of SPEC section 7 between its ends: nothing to locate.
 
-    ``m0, m1`` are the slopes times the piece's length. Such a piece (the common
+    ``m0, m1`` are the slopes times the piece's length; the test is on the
+    cubic (the bump moves a value by the interpolation error only). Such a piece (the common
     case) only adds its four quadrature terms and may move the peak and the last
     exit from the band, both at its end. Written without branches (``&``, not
     ``and``), so that the kernel's lanes test it as SIMD vectors.
@@ -148,8 +178,9 @@ def is_quiet(y0, y1, m0, m1, r0):
 
 
 @jit_inline
-def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
-    """Add one Hermite piece of ``wl`` on [t0, t1] (slopes ``dy0, dy1`` in rad/s^2) to ``acc``.
+def accumulate(acc, t0, t1, y0, y1, dy0, dy1, ddy0, ddy1, r0):
+    """Add one quintic Hermite piece of ``wl`` on [t0, t1] to ``acc``: slopes ``dy0, dy1`` (rad/s^2) and
+    curvatures ``ddy0, ddy1`` (rad/s^3) at its ends.
 
     Inlined into the engines' step loops for the common quiet piece; the rest
     goes to :func:`add_split`.
@@ -159,16 +190,31 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, r0):
         return
     m0 = H * dy0
     m1 = H * dy1
+    p0, p1 = bump(y0, y1, m0, m1, H * H * ddy0, H * H * ddy1)
     if not is_quiet(y0, y1, m0, m1, r0):
-        add_split(acc, t0, H, y0, y1, m0, m1, r0)
+        add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0)
         return
-    add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0)
+    add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0)
+
+
+@jit
+def accumulate_cubic(acc, t0, t1, y0, y1, dy0, dy1, r0):
+    """:func:`accumulate` for a cubic Hermite piece: values and slopes alone (sampled data)."""
+    H = t1 - t0
+    if H <= 0.0:
+        return
+    m0 = H * dy0
+    m1 = H * dy1
+    if not is_quiet(y0, y1, m0, m1, r0):
+        add_split(acc, t0, H, y0, y1, m0, m1, 0.0, 0.0, r0)
+        return
+    add_quiet(acc, t0, t1, H, y0, y1, m0, m1, 0.0, 0.0, r0)
 
 
 @jit_inline
-def quiet_terms(t0, H, y0, y1, m0, m1, r0):
+def quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0):
     """ITAE, IAE, ISE and ITSE over a quiet piece (:func:`is_quiet`; start ``t0``, length ``H``, scaled slopes
-    ``m0, m1``): 4-point Gauss-Legendre, exact for the cubic. Call-free, for the kernel's lanes."""
+    ``m0, m1``, bump ``p0, p1``): 4-point Gauss-Legendre. Call-free, for the kernel's lanes."""
     itae = 0.0
     iae = 0.0
     ise = 0.0
@@ -176,7 +222,9 @@ def quiet_terms(t0, H, y0, y1, m0, m1, r0):
     for i in range(4):
         w = GL_W[i] * 0.5 * H
         t = t0 + GL_S[i] * H
-        a, b, c, d = _node_terms(w, t, r0 - (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1))
+        y = (GL_B[i, 0] * y0 + GL_B[i, 1] * m0 + GL_B[i, 2] * y1 + GL_B[i, 3] * m1 + GL_B[i, 4] * p0
+             + GL_B[i, 5] * p1)
+        a, b, c, d = _node_terms(w, t, r0 - y)
         itae += a
         iae += b
         ise += c
@@ -185,8 +233,9 @@ def quiet_terms(t0, H, y0, y1, m0, m1, r0):
 
 
 @jit_inline
-def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0):
-    """A quiet piece (:func:`is_quiet`, ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``) into ``acc``."""
+def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0):
+    """A quiet piece (:func:`is_quiet`, ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``) into
+    ``acc``."""
     if y1 > acc[I_WMAX]:
         acc[I_WMAX] = y1
         acc[I_TPEAK] = t1
@@ -195,22 +244,47 @@ def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, r0):
         acc[I_TMIN] = t1
     if abs(r0 - y1) > BAND * r0:
         acc[I_TLAST] = t1
-    _add_terms(acc, quiet_terms(t0, H, y0, y1, m0, m1, r0))
+    _add_terms(acc, quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0))
 
 
 @jit
-def add_split(acc, t0, H, y0, y1, m0, m1, r0):
-    """A piece that is not quiet (``H > 0``, scaled slopes ``m0, m1``): split it into monotone parts."""
+def add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0):
+    """A piece that is not quiet (``H > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``): split it into monotone
+    parts."""
     r1, r2 = _critical_points(y0, y1, m0, m1)
+    r1 = _refine_critical(r1, y0, y1, m0, m1, p0, p1)
+    r2 = _refine_critical(r2, y0, y1, m0, m1, p0, p1)
+    if r2 <= r1:
+        r2 = 2.0
     if r1 >= 1.0:
-        _piece(acc, t0, H, 0.0, 1.0, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, 0.0, 1.0, y0, y1, m0, m1, p0, p1, r0)
     elif r2 >= 1.0:
-        _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, r0)
-        _piece(acc, t0, H, r1, 1.0, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, p0, p1, r0)
+        _piece(acc, t0, H, r1, 1.0, y0, y1, m0, m1, p0, p1, r0)
     else:
-        _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, r0)
-        _piece(acc, t0, H, r1, r2, y0, y1, m0, m1, r0)
-        _piece(acc, t0, H, r2, 1.0, y0, y1, m0, m1, r0)
+        _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, p0, p1, r0)
+        _piece(acc, t0, H, r1, r2, y0, y1, m0, m1, p0, p1, r0)
+        _piece(acc, t0, H, r2, 1.0, y0, y1, m0, m1, p0, p1, r0)
+
+
+@jit
+def _refine_critical(r, y0, y1, m0, m1, p0, p1):
+    """A critical point ``r`` of the cubic (2.0: none) moved onto the quintic's: Newton steps on its slope,
+    with the cubic's curvature (the bump's is of the order of the interpolation error, so each step gains that
+    factor); kept where a step would leave (0, 1)."""
+    if r >= 1.0 or (p0 == 0.0 and p1 == 0.0):
+        return r
+    qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
+    qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
+    for _ in range(3):
+        d2 = 2 * qa * r + qb
+        if d2 == 0.0:
+            break
+        rn = r - _herm5_d(r, y0, y1, m0, m1, p0, p1) / d2
+        if not (0.0 < rn < 1.0):
+            break
+        r = rn
+    return r
 
 
 @jit
@@ -241,11 +315,11 @@ def _critical_points(y0, y1, m0, m1):
 
 
 @jit
-def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, r0):
-    """One monotone piece [sa, sb] of the Hermite cubic: extrema, crossings, integrals."""
+def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, p0, p1, r0):
+    """One monotone piece [sa, sb] of the quintic: extrema, crossings, integrals."""
     band = BAND * r0
-    ya = herm(sa, y0, y1, m0, m1)
-    yb = herm(sb, y0, y1, m0, m1)
+    ya = herm5(sa, y0, y1, m0, m1, p0, p1)
+    yb = herm5(sb, y0, y1, m0, m1, p0, p1)
     if yb > acc[I_WMAX]:
         acc[I_WMAX] = yb
         acc[I_TPEAK] = t0 + sb * H
@@ -254,21 +328,21 @@ def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, r0):
         acc[I_TMIN] = t0 + sb * H
     thr = RISE_LO * r0
     if math.isnan(acc[I_T10]) and ya < thr <= yb:
-        acc[I_T10] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1)
+        acc[I_T10] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1, p0, p1)
     thr = RISE_HI * r0
     if math.isnan(acc[I_T90]) and ya < thr <= yb:
-        acc[I_T90] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1)
+        acc[I_T90] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1, p0, p1)
     if abs(r0 - yb) > band:
         acc[I_TLAST] = t0 + sb * H
     elif abs(r0 - ya) > band:
         edge = r0 - band if ya < r0 else r0 + band
-        acc[I_TLAST] = t0 + H * _herm_root(sa, sb, edge, y0, y1, m0, m1)
+        acc[I_TLAST] = t0 + H * _herm_root(sa, sb, edge, y0, y1, m0, m1, p0, p1)
     if (r0 - ya) * (r0 - yb) < 0.0:
-        sr = _herm_root(sa, sb, r0, y0, y1, m0, m1)
-        _integrate(acc, t0, H, sa, sr, y0, y1, m0, m1, r0)
-        _integrate(acc, t0, H, sr, sb, y0, y1, m0, m1, r0)
+        sr = _herm_root(sa, sb, r0, y0, y1, m0, m1, p0, p1)
+        _integrate(acc, t0, H, sa, sr, y0, y1, m0, m1, p0, p1, r0)
+        _integrate(acc, t0, H, sr, sb, y0, y1, m0, m1, p0, p1, r0)
     else:
-        _integrate(acc, t0, H, sa, sb, y0, y1, m0, m1, r0)
+        _integrate(acc, t0, H, sa, sb, y0, y1, m0, m1, p0, p1, r0)
 
 
 @jit_inline

@@ -13,8 +13,9 @@ independent route, to cross-check the exact engine:
   ``transition`` that sets the mode, resets ``theta_b`` and records the event in
   "memo" states; an output interval holding several switches is integrated
   again on a finer grid; divergence is an event that freezes the state;
-* the metrics come from :func:`study.accumulator.accumulate` on the Hermite
-  curve of ``wl`` through every output time and switch, as in the exact engine.
+* the metrics come from :func:`study.accumulator.accumulate_cubic` on the cubic
+  Hermite curve of ``wl`` through every output time and switch (values and
+  slopes; the exact engine adds the curvatures, a quintic piece).
 
 CasADi 3.8.2's event support, as measured (the first points are pinned by toy
 problems in ``tests/test_casadi_engine.py``): events fire only on a positive to
@@ -269,12 +270,12 @@ def _call(F, X0, P):
 def _accumulate_all(acc, t, y, dyL, dyR, r0):
     """Hermite pieces between consecutive nodes: right slope at a piece's start, left at its end.
 
-    A Python loop over the jitted :func:`study.accumulator.accumulate` (about 2 us a piece): a
+    A Python loop over the jitted :func:`study.accumulator.accumulate_cubic` (about 2 us a piece): a
     numba-cached wrapper here would not see later edits of accumulator.py (numba's cache tracks
     only the wrapper's own file).
     """
     t, y, dyL, dyR = (np.asarray(v, dtype=float).tolist() for v in (t, y, dyL, dyR))
-    f = ac.accumulate
+    f = ac.accumulate_cubic
     for i in range(len(t) - 1):
         f(acc, t[i], t[i + 1], y[i], y[i + 1], dyR[i], dyL[i + 1], r0)
 

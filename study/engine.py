@@ -29,7 +29,7 @@ import numpy as np
 from . import kernel
 from .accumulator import N_ACC, TRUNCATED
 from .discretise import discretise
-from .errors import StudyError
+from .errors import StudyError, ToolError
 from .plant import controller_rows, param_vector
 
 ENGINE_NAMES = ("exact", "casadi")
@@ -80,8 +80,15 @@ def _maps(params_key: tuple, dynamics: str, h: float, r0: float, load_nm: float)
     GA = np.einsum("sgj,sji->sgi", D.G, D.A)
     GB = np.einsum("sgj,sjk->sgk", D.G, D.B)
     Gc = np.einsum("sgj,sj->sg", D.G, D.c)
+    # wl'' = A1 x' + B1 u' with A1, B1 row 1 of A, B; the inputs act on the motor side (B1 = 0, checked), so
+    # wl'' = A1 (A x + B u + c): the rows of the quiet step's curvature of wl (study.accumulator: quintic pieces)
+    if np.any(D.B[:, 1, :] != 0.0):
+        raise ToolError("the exact engine needs inputs that do not act on wl directly (row 1 of B zero)")
+    WLA = np.einsum("sj,sji->si", D.A[:, 1, :], D.A)
+    WLB = np.einsum("sj,sjk->sk", D.A[:, 1, :], D.B)
+    WLc = np.einsum("sj,sj->s", D.A[:, 1, :], D.c)
     return D, kernel.Maps(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.Ts_row,
-                          D.Ts0, D.H5, *(np.ascontiguousarray(a) for a in (GA, GB, Gc)))
+                          D.Ts0, D.H5, *(np.ascontiguousarray(a) for a in (GA, GB, Gc, WLA, WLB, WLc)))
 
 
 def _setup(model, scenario):

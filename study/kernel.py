@@ -82,6 +82,7 @@ from .accumulator import (
     acc_init,
     accumulate,
     add_split,
+    bump,
     herm,
     is_quiet,
     mark_load_step,
@@ -148,14 +149,19 @@ NZ = NX + 2 * NC + 1
 # register columns per grid point: value, slope h*f' (left, right), curvature h^2 f'' (left, right)
 RV, RFL, RFR, RSL, RSR = range(5)
 N_RCOL = 5
-# kink columns: t, then for a and for b: value, slope left, slope right, curvature left, curvature right
-N_KINK = 11
+# kink columns: t, then for a and for b: value, slope left, slope right, curvature left, curvature right; then
+# the kink's generation: 1 at a switch, 2 at its echo Td later, where the delayed inputs' kinks reach a and b
+# through the plant (their curvature jumps where the inputs' slopes do: _store_echo)
+N_KINK = 12
+K_GEN = 11
 # integer and float state of a lane between the pieces; S_NFULL, S_NSLOW count the full and slow steps
 # (where a simulation's time goes: bench/bench_kernel.py)
 S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW = range(8)
 N_IST = 8
 LOADED = 3  # mode slots under a load step: slot + LOADED (study.discretise)
-F_TPREV, F_YPREV, F_DYPREV, F_KNEXT = range(4)
+# a lane's metric piece: its start (time, wl, slope and curvature right of it), and the next echo of a switch
+F_TPREV, F_YPREV, F_DYPREV, F_DDYPREV, F_KNEXT = range(5)
+N_FST = 5
 
 
 class Maps(NamedTuple):
@@ -179,6 +185,9 @@ class Maps(NamedTuple):
     GA: np.ndarray  # (S, 2, 6) a guard's slope from the state: G x' = GA x + GB u + Gc
     GB: np.ndarray  # (S, 2, 2)
     Gc: np.ndarray  # (S, 2)
+    WLA: np.ndarray  # (S, 6) the curvature of wl from the state: wl'' = WLA x + WLB u + WLc (study.engine)
+    WLB: np.ndarray  # (S, 2)
+    WLc: np.ndarray  # (S,)
 
 
 class Rows(NamedTuple):
@@ -247,9 +256,9 @@ class Lane(NamedTuple):
     # every entry; a full step loads the ones it reads and stores the one it writes (lane_full_step)
     ra: np.ndarray
     rb: np.ndarray
-    kinks: np.ndarray  # (KR, 11) the delayed signals at each recent switch (a ring)
+    kinks: np.ndarray  # (KR, N_KINK) the delayed signals at each recent switch and echo (a ring)
     ist: np.ndarray  # S_MODE, S_KQ, S_KN, S_FLAGS, S_NSW, S_NREC, S_NFULL, S_NSLOW
-    fst: np.ndarray  # F_TPREV, F_YPREV, F_DYPREV, F_KNEXT
+    fst: np.ndarray  # F_TPREV, F_YPREV, F_DYPREV, F_DDYPREV, F_KNEXT
     z: np.ndarray  # work of the slow step: augmented state, ...
     z2: np.ndarray
     tmp: np.ndarray
@@ -322,6 +331,15 @@ def _end_slopes(A, B, c, s, x, u0, u1, du0, du1, xd, xdd):
         for j in range(NX):
             v += A[s, i, j] * xd[j]
         xdd[i] = v
+
+
+@jit_step
+def _wl_curvature(A, B, s, xd, du0, du1):
+    """wl'' in mode slot s from the state's slope ``xd`` and the inputs' slopes (row 1 of :func:`_end_slopes`)."""
+    v = B[s, 1, 0] * du0 + B[s, 1, 1] * du1
+    for j in range(NX):
+        v += A[s, 1, j] * xd[j]
+    return v
 
 
 @jit
@@ -745,8 +763,9 @@ def locate_switch(G, g0, ng, s, X, K, rem, coef, pts):
 
 
 @jit_step
-def _store_kink(M, C, lane, tsw, s_old, s_new, h):
-    """Values and one-sided slopes and curvatures of a and b at a switch (physical units)."""
+def _store_kink(M, C, lane, t, s_left, s_right, du_left, du_right, gen):
+    """Values and one-sided slopes and curvatures of a and b at a kink at ``t`` (physical units), pushed on the
+    ring: a switch (generation 1: the mode changes) or its echo (2: the inputs' slopes ``du`` change)."""
     kinks, ist, z, xd, xdd = lane.kinks, lane.ist, lane.z, lane.z2, lane.xdd
     KR = kinks.shape[0]
     if ist[S_KN] - ist[S_KQ] >= KR:  # more switches within one delay than the ring holds: chattering
@@ -754,15 +773,15 @@ def _store_kink(M, C, lane, tsw, s_old, s_new, h):
         return
     q = ist[S_KN] % KR
     if ist[S_KN] == ist[S_KQ]:
-        lane.fst[F_KNEXT] = tsw
+        lane.fst[F_KNEXT] = t
     ist[S_KN] += 1
-    du0 = z[IA + 1] / h
-    du1 = z[IB + 1] / h
-    kinks[q, 0] = tsw
+    kinks[q, 0] = t
     kinks[q, 1] = _dot(C.Ca, z) + C.Dar
     kinks[q, 6] = _dot(C.Cb, z) + C.Dbr
+    kinks[q, K_GEN] = gen
     for side in range(2):
-        _end_slopes(M.A, M.B, M.c, s_old if side == 0 else s_new, z, z[IA], z[IB], du0, du1, xd, xdd)
+        du = du_left if side == 0 else du_right
+        _end_slopes(M.A, M.B, M.c, s_left if side == 0 else s_right, z, z[IA], z[IB], du[0], du[1], xd, xdd)
         kinks[q, 2 + side] = _dot(C.Ca, xd)
         kinks[q, 4 + side] = _dot(C.Ca, xdd)
         kinks[q, 7 + side] = _dot(C.Cb, xd)
@@ -770,21 +789,44 @@ def _store_kink(M, C, lane, tsw, s_old, s_new, h):
 
 
 @jit_step
+def _store_echo(M, C, lane, qk, t, du_left, h):
+    """The echo of kink ``qk`` of the ring at ``t`` (its time plus Td), where the inputs (``z``: right of it)
+    take the kink's one-sided slopes: a and b keep their values and slopes, and their curvatures jump by
+    ``C B`` times the jump of the inputs' slopes. Stored as a kink of its own where that jump is not zero, so
+    that it splits the delayed interval one delay later (a smooth quintic across it would leave an h^2 error
+    of the inputs there); an echo's own echo jumps in the third derivative only, and is not stored."""
+    if lane.kinks[qk % lane.kinks.shape[0], K_GEN] != 1.0:
+        return
+    s = lane.ist[S_MODE]
+    z = lane.z
+    du_right = (z[IA + 1] / h, z[IB + 1] / h)
+    d0 = du_right[0] - du_left[0]
+    d1 = du_right[1] - du_left[1]
+    if C.CaB[s, 0] * d0 + C.CaB[s, 1] * d1 == 0.0 and C.CbB[s, 0] * d0 + C.CbB[s, 1] * d1 == 0.0:
+        return
+    _store_kink(M, C, lane, t, s, s, du_left, du_right, 2.0)
+
+
+@jit_step
 def take_switch(M, S, C, lane, acc, rec, tsw, gi):
     """Switch at ``tsw`` through guard gi: close the metric piece, reset, store the kink, log, record."""
     ist, fst, z, xd = lane.ist, lane.fst, lane.z, lane.xd
     s = ist[S_MODE]
-    _deriv(M.A, M.B, M.c, s, z, z[IA], z[IB], xd)  # the left slope of wl, old mode
-    accumulate(acc, fst[F_TPREV], tsw, fst[F_YPREV], z[1], fst[F_DYPREV], xd[1], S.r0)
+    du0 = z[IA + 1] / S.h
+    du1 = z[IB + 1] / S.h
+    _deriv(M.A, M.B, M.c, s, z, z[IA], z[IB], xd)  # the left slope and curvature of wl, old mode
+    accumulate(acc, fst[F_TPREV], tsw, fst[F_YPREV], z[1], fst[F_DYPREV], xd[1], fst[F_DDYPREV],
+               _wl_curvature(M.A, M.B, s, xd, du0, du1), S.r0)
     ns = M.target[s, gi]
     if not math.isnan(M.reset[s, gi]):
         z[3] = M.reset[s, gi]
-    _store_kink(M, C, lane, tsw, s, ns, S.h)
+    _store_kink(M, C, lane, tsw, s, ns, (du0, du1), (du0, du1), 1.0)
     ist[S_MODE] = ns
     _deriv(M.A, M.B, M.c, ns, z, z[IA], z[IB], xd)
     fst[F_TPREV] = tsw
     fst[F_YPREV] = z[1]
     fst[F_DYPREV] = xd[1]
+    fst[F_DDYPREV] = _wl_curvature(M.A, M.B, ns, xd, du0, du1)
     if rec.sw_t.shape[0] > ist[S_NSW]:
         rec.sw_t[ist[S_NSW]] = tsw
         rec.sw_mode[ist[S_NSW]] = mode_of(ns)
@@ -840,7 +882,9 @@ def slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec):
                 ip += 1
                 nxt = lane.bp[ip] if ip < nb_ else 1.0
                 if nxt - sigma > 1e-12:  # a piece of zero length (two switches at one instant) carries nothing
+                    du_left = (z[IA + 1] / h, z[IB + 1] / h)
                     _set_piece(lane.pdat, ip, nxt - sigma, M.H5, h, z, lane.tmp)
+                    _store_echo(M, C, lane, ist[S_KQ] + ip - 1, k * h + sigma * h, du_left, h)
                 continue
             break
         advance(lane.X, K, z, best, z2)
@@ -891,12 +935,14 @@ def push_right_limits(A, B, c, s, Ca, Cb, ra, rb, w, jr, xn, xdR, xdd, h):
 
 
 @jit_step
-def close_step(x, xn, xd, xdR, ist, fst, acc, t1, r0, bound):
-    """The metric piece [t_prev, t1] of ``wl``; the end becomes the next start; False once diverged."""
-    accumulate(acc, fst[F_TPREV], t1, fst[F_YPREV], xn[1], fst[F_DYPREV], xd[1], r0)
+def close_step(x, xn, xd, xdR, wl2, wl2R, ist, fst, acc, t1, r0, bound):
+    """The metric piece [t_prev, t1] of ``wl`` (curvature ``wl2`` at its end, ``wl2R`` right of it); the end
+    becomes the next start; False once diverged."""
+    accumulate(acc, fst[F_TPREV], t1, fst[F_YPREV], xn[1], fst[F_DYPREV], xd[1], fst[F_DDYPREV], wl2, r0)
     fst[F_TPREV] = t1
     fst[F_YPREV] = xn[1]
     fst[F_DYPREV] = xdR[1]
+    fst[F_DDYPREV] = wl2R
     for i in range(NX):
         x[i] = xn[i]
     if not (abs(xn[0]) <= bound and abs(xn[1]) <= bound):
@@ -957,6 +1003,7 @@ def _start(M, S, C, lane, acc, rec):
     lane.ra[0, RSR] = h * h * _dot(C.Ca, lane.xdd)
     lane.rb[0, RSR] = h * h * _dot(C.Cb, lane.xdd)
     lane.fst[F_DYPREV] = lane.xdR[1]
+    lane.fst[F_DDYPREV] = lane.xdd[1]
     if S.k_load == 0:
         mark_load_step(acc, 0.0, 0.0)
     if rec.t.shape[0] > 0:
@@ -1009,6 +1056,8 @@ def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
         ist[S_NSLOW] += 1
         slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec)
         s = ist[S_MODE]
+    wl2 = _wl_curvature(A, B, s, xd, ue[2], ue[3])  # left of the new grid point
+    wl2R = wl2
     push_register(ra, w, C.Ca, C.Dar, C.CaA, C.CaB, s, xn, xd, ue[2], ue[3], h)
     if has_b:
         push_register(rb, w, C.Cb, C.Dbr, C.CbA, C.CbB, s, xn, xd, ue[2], ue[3], h)
@@ -1022,11 +1071,12 @@ def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     # right limits of their own
     if loading or jn == 0 or (jn > 0 and (ra[jr, RFL] != ra[jr, RFR] or rb[jr, RFL] != rb[jr, RFR])):
         push_right_limits(A, B, c, s, C.Ca, C.Cb, ra, rb, w, jr, xn, xdR, xdd, h)
+        wl2R = xdd[1]
     else:
         for q in range(NX):
             xdR[q] = xd[q]
     t1 = tk + dmax * h
-    live = close_step(x, xn, xd, xdR, ist, fst, acc, t1, S.r0, S.bound)
+    live = close_step(x, xn, xd, xdR, wl2, wl2R, ist, fst, acc, t1, S.r0, S.bound)
     if loading:
         mark_load_step(acc, t1, x[1])
     if rec.t.shape[0] > 0:
@@ -1067,20 +1117,22 @@ def _layout(*sizes):
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
 # rows of F: the state, its end, the delayed interval's Hermite data (a then b), the one-sided slopes of a and
 # b at the new grid point (left, right: a kink there when they differ), the guards at the step's
-# start (g0, g0', g1, g1') and at its end (then a third guard's: its slope is wl's, its value unused), the register
-# entries at the end (value,
-# slope, curvature of a, then b); the metric: the piece's start (F_TPREV, F_YPREV, F_DYPREV) and the next echo
+# start (g0, g0', g1, g1') and at its end (then a third guard's: its value is wl's curvature, its slope wl's slope),
+# the register entries at the end (value, slope, curvature of a, then b); the metric: the piece's start (F_TPREV,
+# F_YPREV, F_DYPREV, F_DDYPREV) and the next echo
 # (F_KNEXT), the quiet pieces' integrals since the lane's last fold (SUM_SLOTS), the running extremes
 # (EXT_SLOTS), the step quiet (1.0) or not, its piece to be split (1.0) or not, the lane live (1.0: not
 # diverged, not idle), its slope right of the step's start stale (1.0: the last step was quiet), a guard's
 # slope turning from rising to falling in the step (1.0: a graze to test); then the lane's rows: its
-# slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc; the third is wl, its slope from row 1
-# of A, B, c: computed in the guards' loop, it runs as SIMD vectors, which a loop of its own did not), and for a
-# then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
+# slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc; the third is wl: its value wl'' from
+# WLA, WLc and the inputs' rows WLB, its slope from row 1 of A, B, c: computed in the guards' loop, it runs as SIMD
+# vectors, which a loop of its own did not), and for a then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
 (L_X, L_XN, L_D, L_KINK, L_GS, L_GE, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_LIVE, L_STALE, L_TURN, L_PHI,
- L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_SIG, N_LROWS) = _layout(
-    NX, NX, 2 * NC, 4, 4, 6, 6, 4, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 3 * NX, 3, 3 * NX, 6, 3, 2 * SIG_ROWS)
-L_WL1 = L_GE + 5  # the slope of wl at the step's end: the third guard's slope (L_GE + 4 is unused)
+ L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_WLB, L_SIG, N_LROWS) = _layout(
+    NX, NX, 2 * NC, 4, 4, 6, 6, N_FST, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 3 * NX, 3, 3 * NX, 6, 3, 2,
+    2 * SIG_ROWS)
+L_WL2 = L_GE + 4  # the curvature of wl at the step's end: the third guard's value
+L_WL1 = L_GE + 5  # the slope of wl at the step's end: the third guard's slope
 SUM_SLOTS = (I_ITAE, I_IAE, I_ISE, I_ITSE)
 EXT_SLOTS = (I_WMAX, I_TPEAK, I_WMIN, I_TMIN, I_TLAST)
 W_BLOCK = 8  # gain sets per block (AVX2: two registers of four doubles a row; bench/bench_kernel.py)
@@ -1107,11 +1159,11 @@ class Block(NamedTuple):
 @jit_alloc
 def new_block(m, cap, kmax):
     W = W_BLOCK
-    nbp = cap + 8
+    nbp = 2 * cap + 8  # a step's switches and the echoes of the switches one delay before
     lanes = Lane(
         np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, NX)), np.zeros((W, 4)),
-        np.zeros((W, m + 3, N_RCOL)), np.zeros((W, m + 3, N_RCOL)), np.zeros((W, (m + 2) * cap + 8, N_KINK)),
-        np.zeros((W, N_IST), np.int64), np.zeros((W, 4)),
+        np.zeros((W, m + 3, N_RCOL)), np.zeros((W, m + 3, N_RCOL)), np.zeros((W, 2 * (m + 2) * cap + 8, N_KINK)),
+        np.zeros((W, N_IST), np.int64), np.zeros((W, N_FST)),
         np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, NZ)), np.zeros((W, kmax + 1)), np.zeros((W, 3 * PTS)),
         np.zeros((W, 2 * NC)),
         np.zeros((W, NX)), np.zeros((W, nbp)), np.zeros((W, nbp + 1, 2 * NC)), np.zeros((W, kmax + 1, NX)),
@@ -1157,12 +1209,15 @@ def load_slot(F, W, l, M, C, s):
             F[(L_GA + NX * g + j) * W + l] = M.GA[s, g, j]
         for q in range(2):
             F[(L_GB + 2 * g + q) * W + l] = M.GB[s, g, q]
-    # the third guard: the slope of wl (row 1 of A, B, c); its value is not used (rows G, g0 zero: lane_start)
+    # the third guard: wl; its value the curvature (WLA, WLB, WLc), its slope wl's slope (row 1 of A, B, c)
+    F[(L_G0 + 2) * W + l] = M.WLc[s]
     F[(L_GC + 2) * W + l] = M.c[s, 1]
     for j in range(NX):
+        F[(L_G + 2 * NX + j) * W + l] = M.WLA[s, j]
         F[(L_GA + 2 * NX + j) * W + l] = M.A[s, 1, j]
     for q in range(2):
         F[(L_GB + 4 + q) * W + l] = M.B[s, 1, q]
+        F[(L_WLB + q) * W + l] = M.WLB[s, q]
     _put_signal(F, W, l, L_SIG, s, C.Ca, C.Dar, C.CaA, C.CaB, C.Cac, C.CaAA, C.CaAB, C.CaAc)
     _put_signal(F, W, l, L_SIG + SIG_ROWS, s, C.Cb, C.Dbr, C.CbA, C.CbB, C.Cbc, C.CbAA, C.CbAB, C.CbAc)
 
@@ -1246,8 +1301,8 @@ def _map_one(F, has_b):
 
 @jit_step
 def lanes_map(F, h, has_b, lanes):
-    """The quiet step of every lane: the end state, the guards and their slopes, the slope of wl (the third
-    guard's), the register entries (rows L_XN, L_GE, L_REG of F)."""
+    """The quiet step of every lane: the end state, the guards and their slopes, the curvature and slope of wl
+    (the third guard's value and slope), the register entries (rows L_XN, L_GE, L_REG of F)."""
     W = len(lanes)
     if W == 1:
         _map_one(F, has_b)
@@ -1272,12 +1327,13 @@ def lanes_map(F, h, has_b, lanes):
             u1 = F[(L_D + NC + 3) * W + l]
             ge = F[(L_G0 + g) * W + l]
             gd = F[(L_GC + g) * W + l] + F[(L_GB + 2 * g) * W + l] * u0 + F[(L_GB + 2 * g + 1) * W + l] * u1
+            if g == 2:  # wl'' takes the inputs too (g is a constant in the unrolled loop)
+                ge += F[L_WLB * W + l] * u0 + F[(L_WLB + 1) * W + l] * u1
             for j in range(NX):
                 xv = F[(L_XN + j) * W + l]
                 ge += F[(L_G + NX * g + j) * W + l] * xv
                 gd += F[(L_GA + NX * g + j) * W + l] * xv
-            if W > 1 or g < 2:  # the third guard's value is unused; a lane alone skips it (W is a constant)
-                F[(L_GE + 2 * g) * W + l] = ge
+            F[(L_GE + 2 * g) * W + l] = ge
             F[(L_GE + 2 * g + 1) * W + l] = gd
     _lane_signal(F, W, L_SIG, 0, h)
     if has_b:
@@ -1394,13 +1450,16 @@ def lanes_metric(F, t1, r0, lanes):
         t0 = F[(L_FST + F_TPREV) * W + l]
         y0 = F[(L_FST + F_YPREV) * W + l]
         dy0 = F[(L_FST + F_DYPREV) * W + l]
+        ddy0 = F[(L_FST + F_DDYPREV) * W + l]
         y1 = F[(L_XN + 1) * W + l]
         wl1 = F[L_WL1 * W + l]
+        wl2 = F[L_WL2 * W + l]
         H = t1 - t0
         m0 = H * dy0
         m1 = H * wl1
+        p0, p1 = bump(y0, y1, m0, m1, H * H * ddy0, H * H * wl2)
         pq = q & is_quiet(y0, y1, m0, m1, r0)
-        terms = quiet_terms(t0, H, y0, y1, m0, m1, r0)
+        terms = quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0)
         for j in range(4):
             v = F[(L_SUM + j) * W + l]
             F[(L_SUM + j) * W + l] = v + terms[j] if pq else v
@@ -1418,6 +1477,7 @@ def lanes_metric(F, t1, r0, lanes):
         F[(L_FST + F_TPREV) * W + l] = t1 if moves else t0
         F[(L_FST + F_YPREV) * W + l] = y1 if moves else y0
         F[(L_FST + F_DYPREV) * W + l] = wl1 if moves else dy0
+        F[(L_FST + F_DDYPREV) * W + l] = wl2 if moves else ddy0
 
 
 @jit_step
@@ -1429,7 +1489,7 @@ def lane_fold(F, W, l, acc, fst):
         F[(L_SUM + j) * W + l] = 0.0
     for j in range(5):
         acc[EXT_SLOTS[j]] = F[(L_EXT + j) * W + l]
-    for j in range(4):
+    for j in range(N_FST):
         fst[j] = F[(L_FST + j) * W + l]
 
 
@@ -1438,7 +1498,7 @@ def lane_unfold(F, W, l, acc, fst):
     """The running extremes, the piece's start and the next echo back into lane l's rows, after a scalar piece."""
     for j in range(5):
         F[(L_EXT + j) * W + l] = acc[EXT_SLOTS[j]]
-    for j in range(4):
+    for j in range(N_FST):
         F[(L_FST + j) * W + l] = fst[j]
 
 
@@ -1485,9 +1545,6 @@ def lane_start(M, S, C, lane, F, reg, W, l, acc, rec, idle):
         lane.ist[S_FLAGS] = DIVERGED
     F[L_LIVE * W + l] = 0.0 if idle else 1.0
     F[L_STALE * W + l] = 0.0
-    F[(L_G0 + 2) * W + l] = 0.0  # the third guard's value rows, unused (load_slot)
-    for j in range(NX):
-        F[(L_G + 2 * NX + j) * W + l] = 0.0
     s = lane.ist[S_MODE]
     load_slot(F, W, l, M, C, s)
     for q in range(NX):
@@ -1505,11 +1562,16 @@ def lane_split(F, W, l, acc, fst, t1, r0):
     lane_fold(F, W, l, acc, fst)
     y1 = F[(L_XN + 1) * W + l]
     wl1 = F[L_WL1 * W + l]
+    wl2 = F[L_WL2 * W + l]
     H = t1 - fst[F_TPREV]
-    add_split(acc, fst[F_TPREV], H, fst[F_YPREV], y1, H * fst[F_DYPREV], H * wl1, r0)
+    m0 = H * fst[F_DYPREV]
+    m1 = H * wl1
+    p0, p1 = bump(fst[F_YPREV], y1, m0, m1, H * H * fst[F_DDYPREV], H * H * wl2)
+    add_split(acc, fst[F_TPREV], H, fst[F_YPREV], y1, m0, m1, p0, p1, r0)
     fst[F_TPREV] = t1
     fst[F_YPREV] = y1
     fst[F_DYPREV] = wl1
+    fst[F_DDYPREV] = wl2
     lane_unfold(F, W, l, acc, fst)
 
 

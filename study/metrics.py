@@ -1,9 +1,9 @@
 """The step-response metrics of SPEC section 7, as pure functions.
 
-Every engine keeps ``wl`` as a piecewise cubic Hermite curve (values and
-one-sided slopes at each node) and accumulates the metrics on it, exactly for
-that curve, with :mod:`study.accumulator` (where the 2 %, 10 % and 90 %
-thresholds are written). :func:`from_accumulator` turns an accumulator into
+Every engine keeps ``wl`` as a piecewise Hermite curve (values, one-sided
+slopes and, in the exact engine, curvatures at each node) and accumulates the
+metrics on it, exactly for that curve, with :mod:`study.accumulator` (where
+the 2 %, 10 % and 90 % thresholds are written). :func:`from_accumulator` turns an accumulator into
 the SPEC metrics; :func:`step_metrics` applies the same accumulator to any
 sampled response with known slopes, so the definitions are tested on
 responses with closed forms.
@@ -61,7 +61,7 @@ def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable:
     Parameters
     ----------
     acc : ndarray
-        The accumulator filled by :func:`study.ac.accumulate`.
+        The accumulator filled by :func:`study.accumulator.accumulate`.
     r0 : float
         Step amplitude, rad/s.
     diverged : bool
@@ -118,6 +118,6 @@ def step_metrics(t, wl, dwl, r0: float = 1.0) -> dict:
     acc[ac.I_WMAX] = wl[0]
     acc[ac.I_TPEAK] = t[0]
     for i in range(len(t) - 1):
-        ac.accumulate(acc, t[i], t[i + 1], wl[i], wl[i + 1], dwl[i], dwl[i + 1], r0)
+        ac.accumulate_cubic(acc, t[i], t[i + 1], wl[i], wl[i + 1], dwl[i], dwl[i + 1], r0)
     acc[ac.I_EEND] = r0 - wl[-1]
     return from_accumulator(acc, r0)

@@ -135,21 +135,31 @@ def test_grazing_contacts_match_oracle(name):
         assert r.metrics[k] == pytest.approx(o.metrics[k], rel=1e-6), k
 
 
-# A sampled plant of the report's Monte Carlo where parallel's optimum ends in a small limit cycle (487
-# switches): the switch count is exact, but ITAE is 4.2e-6 off the oracle's, above the contract. The error
-# scales as h^4 (2.9e-7 at h = Td/12): the cubic Hermite quadrature of wl. Kept as a strict xfail, so that
-# the fix (a quintic piece of wl) turns it into a failure to be promoted to a plain test.
-LIMIT_CYCLE = ("parallel", dict(Jm=0.3527197234651751, Jl=5.808805418682744, bm=0.0833981226729795,
-                                bl=1.0572726313022809, k=3823.001069800151, b=0.8365477204489637,
-                                Td=0.005435454355035351, Tc=0.003625731702111651),
-               (66.49326436405293, 15.251396611370609, 16.772538775948423, 0.3992094339383818))
+# Sampled plants of the report's Monte Carlo whose optimised responses end in a small limit cycle (200-500
+# switches), where ITAE is small and an absolute error in the cycle weighs: the switch count was exact, but
+# ITAE missed the contract. "limit-cycle" (parallel, 487 switches) was 4.2e-6 off the oracle with cubic pieces
+# of wl in the metrics (an h^4 error); it needs the quintic pieces (study.accumulator). "echo" (feedback, 435
+# switches) was 2.0e-6 off with them: where a switch's kink in the delayed inputs reaches the plant (Td after
+# it), the curvature of a and b jumps (by C B times the jump of the inputs' slopes, through the derivative
+# path); one delay later a smooth quintic across that jump left an h^2 error of the inputs. It needs the
+# echoes stored as kinks of their own (study.kernel._store_echo).
+LIMIT_CYCLES = {
+    "limit-cycle": ("parallel", dict(Jm=0.3527197234651751, Jl=5.808805418682744, bm=0.0833981226729795,
+                                     bl=1.0572726313022809, k=3823.001069800151, b=0.8365477204489637,
+                                     Td=0.005435454355035351, Tc=0.003625731702111651),
+                    (66.49326436405293, 15.251396611370609, 16.772538775948423, 0.3992094339383818)),
+    "echo": ("feedback", dict(Jm=0.3294801792615518, Jl=4.675755253427684, bm=0.10772982287476768,
+                              bl=0.8253274703229574, k=2867.688857160449, b=1.1776047158069314,
+                              Td=0.005780668716494649, Tc=0.0039053767433236478),
+             (84.66670114767365, 14.816151622945625, 0.015514119299513851, 0.3740573123130343)),
+}
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="ITAE of a limit-cycling response: cubic quadrature of wl, h^4 (README)")
-def test_limit_cycling_response_meets_the_itae_contract():
-    r, o = engine_and_oracle(*LIMIT_CYCLE, trajectory=False)
+@pytest.mark.parametrize("name", LIMIT_CYCLES)
+def test_limit_cycling_response_meets_the_contract(name):
+    r, o = engine_and_oracle(*LIMIT_CYCLES[name], trajectory=False)
     assert r.metrics["n_switches"] == len(o.switch_times)
-    for k in ("iae", "ise", "itse"):
+    for k in INTEGRALS:
         assert r.metrics[k] == pytest.approx(o.metrics[k], rel=1e-6), k
-    assert r.metrics["itae"] == pytest.approx(o.metrics["itae"], rel=1e-6)
+    assert r.metrics["overshoot_pct"] == pytest.approx(o.metrics["overshoot_pct"], abs=1e-4)

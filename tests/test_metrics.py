@@ -77,3 +77,52 @@ def test_never_rising_response_has_null_rise_and_settling():
     m = step_metrics(t, 0.05 * np.ones_like(t), np.zeros_like(t))
     assert m["rise_time_s"] is None and m["settling_time_s"] is None and not m["settled"]
     assert m["itae"] == pytest.approx(0.95 * T**2 / 2, rel=1e-12)
+
+
+def _pieces(t, y, dy, ddy, quintic):
+    """The accumulator over a sampled curve, with quintic pieces (curvatures given) or cubic ones."""
+    from study import accumulator as ac
+    from study.metrics import from_accumulator
+    acc = np.zeros(ac.N_ACC)
+    ac.acc_init(acc)
+    acc[ac.I_WMAX] = y[0]
+    acc[ac.I_TPEAK] = t[0]
+    for i in range(len(t) - 1):
+        if quintic:
+            ac.accumulate(acc, t[i], t[i + 1], y[i], y[i + 1], dy[i], dy[i + 1], ddy[i], ddy[i + 1], 1.0)
+        else:
+            ac.accumulate_cubic(acc, t[i], t[i + 1], y[i], y[i + 1], dy[i], dy[i + 1], 1.0)
+    acc[ac.I_EEND] = 1.0 - y[-1]
+    return from_accumulator(acc, 1.0)
+
+
+def test_quintic_pieces_converge_as_h6_where_cubic_ones_converge_as_h4():
+    """The exact engine's pieces of wl (values, slopes, curvatures): the integrals' interpolation error falls
+    from h^4 to h^6, and the overshoot, rise and peak time come from the quintic as well."""
+    zeta, wn = 0.3, 8.0
+    wd = wn * math.sqrt(1 - zeta**2)
+    tp = math.pi / wd
+    os_pct = 100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    from scipy.integrate import quad
+    fine = step_metrics(*second_order(zeta, wn, n=200001), r0=1.0)  # the cubic at h = 2.5e-5: error ~1e-16
+    zeros = [(k * math.pi - math.acos(zeta)) / wd for k in range(1, 40)]  # of the error, where |e| kinks
+    ref = quad(lambda tt: tt * abs(1 - second_order_value(zeta, wn, tt)), 0, T, limit=400, epsabs=1e-15,
+               points=[z for z in zeros if z < T])[0]
+    assert fine["itae"] == pytest.approx(ref, rel=1e-10)
+    errs = {}
+    for n in (101, 201):  # h = 0.05 and 0.025 s: 20 and 40 pieces a period of the oscillation
+        t = np.linspace(0.0, T, n)
+        _, y, dy = second_order(zeta, wn, n)
+        ddy = wn / math.sqrt(1 - zeta**2) * np.exp(-zeta * wn * t) * (wd * np.cos(wd * t) - zeta * wn * np.sin(wd * t))
+        q, c = _pieces(t, y, dy, ddy, True), _pieces(t, y, dy, ddy, False)
+        errs[n] = abs(q["itae"] - ref) / ref, abs(c["itae"] - ref) / ref
+        assert q["overshoot_pct"] == pytest.approx(os_pct, abs=1e-6)
+        assert q["peak_time_s"] == pytest.approx(tp, abs=1e-6)
+    assert errs[101][0] < errs[101][1] / 30
+    assert errs[101][1] / errs[201][1] == pytest.approx(16, rel=0.3)  # cubic: h^4
+    assert errs[101][0] / errs[201][0] > 40  # quintic: h^6 (64)
+
+
+def second_order_value(zeta, wn, tt):
+    wd = wn * math.sqrt(1 - zeta**2)
+    return 1 - math.exp(-zeta * wn * tt) / math.sqrt(1 - zeta**2) * math.sin(wd * tt + math.acos(zeta))
