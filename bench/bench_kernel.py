@@ -241,7 +241,7 @@ def main():
             {"what": f"physical, {label}: share of the time in full steps", "value": 100 * per_full * nfull / t,
              "unit": "%"},
         ]
-    rows += slow_pieces(M, model.numerics.h)
+    rows += slow_pieces(M, model.numerics.step("pi"))
     rows += call_overhead()
     df = pd.DataFrame(rows)
     study.atomic.atomic_write(ROOT / "bench" / "results" / "kernel.csv", lambda tmp: df.to_csv(tmp, index=False),

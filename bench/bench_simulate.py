@@ -36,10 +36,11 @@ from study.engine import ExactEngine  # noqa: E402
 
 VARIANT, BM, HORIZON = "pi", "physical", 5.0
 # multiply-adds of one quiet step of the exact map for pi (study/kernel.py, lanes_map and lanes_metric): the state map
-# 6 x 12; the contact guard's value 6 and slope 8; the slope of wl 8; the register entry 6 + 9 + 11; the metric
-# quadrature about 24 and its test 8. Two flops each. The same count is used for every engine's "GFlop/s", so
-# the column compares times, and "x flop limit" says how far each is from running today's work at SUSTAINED_FLOPS.
-FLOPS_PER_STEP = 2 * (72 + 6 + 8 + 8 + 26 + 24 + 8)
+# 6 x 12; the contact guard's value 6 and slope 8; the slope of wl 8 and its curvature 8; the register entry
+# 6 + 9 + 11; the metric quadrature of the quintic piece about 32, its bump 8 and its test 8. Two flops each. The
+# same count and today's number of steps are used for every engine's "GFlop/s", so the column compares times, and
+# "x flop limit" says how far each is from running today's work at SUSTAINED_FLOPS.
+FLOPS_PER_STEP = 2 * (72 + 6 + 8 + 8 + 8 + 26 + 32 + 8 + 8)
 SUSTAINED_FLOPS = 10e9  # a sustained SIMD rate of one core (the flop limit's convention of the issue)
 
 
@@ -83,7 +84,7 @@ def main():
     G40 = gains * rng.uniform(0.7, 1.3, size=(40, 4))
     G1000 = gains * rng.uniform(0.7, 1.3, size=(1000, 4))
     sc = study.Scenario.from_model(model, variant=VARIANT, backlash_model=BM, horizon=HORIZON)
-    n_steps = int(round(HORIZON / model.numerics.h))
+    n_steps = int(round(HORIZON / model.numerics.step(VARIANT)))
     rows = []
 
     params = model.plant.as_dict()
@@ -144,7 +145,7 @@ def main():
     atomic_write(ROOT / "bench" / "results" / "simulate.csv", lambda tmp: df.to_csv(tmp, index=False), make_dirs=True)
 
     print()
-    print(f"workload: {VARIANT}, {BM} backlash 1 deg, {HORIZON} s, h = {model.numerics.h * 1e3} ms ({n_steps} steps); "
+    print(f"workload: {VARIANT}, {BM} backlash 1 deg, {HORIZON} s, h = {model.numerics.step(VARIANT) * 1e3:g} ms ({n_steps} steps); "
           f"oracle ITAE {itae_ref:.10f}, {len(ref.switch_times)} switches; population of 40: "
           f"{df40['n_switches'].mean():.1f} switches on average")
     print()

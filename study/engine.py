@@ -91,10 +91,23 @@ def _maps(params_key: tuple, dynamics: str, h: float, r0: float, load_nm: float)
                           D.Ts0, D.H5, *(np.ascontiguousarray(a) for a in (GA, GB, Gc, WLA, WLB, WLc)))
 
 
+def step_s(model, scenario) -> float:
+    """The exact engine's step (s) for a scenario: the model's step for its variant (``Numerics.step``), or
+    the model's step ``h`` where a load step does not fall on that grid (the load step must, to stay exact)."""
+    h = model.numerics.step(scenario.variant)
+    if scenario.has_load_step and not _on_grid(scenario.load_step_time_s, h):
+        return model.numerics.h
+    return h
+
+
+def _on_grid(t: float, h: float) -> bool:
+    return abs(round(t / h) * h - t) <= 1e-9 * max(h, t)
+
+
 def _setup(model, scenario):
     """The shared maps and the run's settings."""
     p = param_vector(model.plant, scenario.alpha)
-    h = model.numerics.h
+    h = step_s(model, scenario)
     n_steps = max(1, math.ceil(scenario.horizon / h - 1e-9))
     if n_steps > MAX_STEPS:
         raise StudyError(f"horizon {scenario.horizon:g} s is {n_steps:.3g} steps of {h:g} s, above the limit of "
@@ -116,7 +129,7 @@ def _load_step_index(scenario, h: float) -> int:
     if not scenario.has_load_step:
         return -1
     k = round(scenario.load_step_time_s / h)
-    if abs(k * h - scenario.load_step_time_s) > 1e-9 * max(h, scenario.load_step_time_s):
+    if not _on_grid(scenario.load_step_time_s, h):
         raise StudyError(f"the load step time {scenario.load_step_time_s:g} s is not a multiple of the exact engine's "
                          f"step h = {h:g} s; use e.g. {k * h:g}")
     return int(k)
@@ -190,7 +203,7 @@ class ExactEngine:
         signals = {"t": rec.t[:nrec].copy(), "x": rec.x[:nrec].copy(), "mode": rec.mode[:nrec].copy(),
                    "Ts": rec.Ts[:nrec].copy(), "Tm": rec.Tm[:nrec].copy(), "u": rec.u[:nrec].copy()}
         return Trace(acc[0], int(flags[0]) & ~TRUNCATED, int(nsw[0]), signals, rec.sw_t[:ns].copy(), rec.sw_mode[:ns].copy(),
-                     {"h_s": model.numerics.h})
+                     {"h_s": S.h})
 
 
 _blocks = threading.local()  # one kernel.Block per thread: the kernel runs without the GIL

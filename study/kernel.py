@@ -28,8 +28,8 @@ at a time:
    in one flat array ``F``, so the lanes run the same multiply-adds;
    :func:`lanes_gather` reads the delayed interval's data from the block's
    registers (lane innermost), :func:`lanes_map` gives the end state
-   ``x+ = Phi x + GamH U + aff``, the guards' values and slopes, the slope of
-   ``wl`` (as a third guard) and the register entries (:func:`_lane_signal`);
+   ``x+ = Phi x + GamH U + aff``, the guards' values and slopes, the slope and
+   curvature of ``wl`` (as a third guard) and the register entries (:func:`_lane_signal`);
    :func:`lanes_quiet` tests which lanes' steps stay quiet (the guards' Hermite
    cubic test :func:`graze`, no echo of a past switch, smooth delayed signals)
    and :func:`lanes_push` writes every lane's register entries (a lane that is
@@ -40,7 +40,9 @@ at a time:
    step may hold a switch or its delayed interval holds a past one: the state's
    Taylor series in the step (:func:`series`), the switch located on the
    guard's polynomial (:func:`locate_switch`), the switch itself
-   (:func:`take_switch`), the rest of the step in the new mode;
+   (:func:`take_switch`), the rest of the step in the new mode; where the
+   delayed interval holds a past switch, the inputs' kink there is stored as
+   a kink of its own (:func:`_store_echo`), for one delay later;
    :func:`push_register` and the right limits where the delayed signals kink;
    :func:`close_step`, the metric piece and the divergence test.
 

@@ -68,6 +68,7 @@ import pandas as pd
 from scipy.optimize import brentq
 
 from . import frequency
+from .engine import step_s
 from .errors import StudyError
 from .linear import is_stable
 from .model_spec import Model, load_model
@@ -337,7 +338,7 @@ def measure_limit_cycle(model=None, variant=None, gains=None, backlash_model=Non
     sel = r.t >= t0
     td = r.theta_d[sel]
     amplitude = float(np.ptp(td) / 2)
-    freq = spectral_peak(r.t[sel], td, model.numerics.h) if sustained else None
+    freq = spectral_peak(r.t[sel], td, step_s(model, sc)) if sustained else None
     return SimulatedCycle(sustained, freq, amplitude, (t0, t1), int(sw.size), False)
 
 

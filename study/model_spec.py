@@ -51,6 +51,7 @@ BACKLASH_KEYS = {"deg": ("deg", False), "model": ("-", False)}
 SCENARIO_KEYS = {"r0": ("rad/s", True), "horizon": ("s", True)}
 NUMERICS_KEYS = {
     "h": ("s", True),
+    "h_pi": ("s", True),
     "divergence_bound": ("-", True),
     "max_switches_per_step": ("-", True),
 }
@@ -115,11 +116,30 @@ class PlantParams:
 
 @dataclass(frozen=True)
 class Numerics:
-    """Settings of the default engine: step ``h`` (s), divergence bound (x r0), chatter cap."""
+    """Settings of the default engine: step ``h`` (s), divergence bound (x r0), chatter cap.
+
+    ``h_pi`` (s, optional: ``h`` where unset) is the step of variant ``pi``,
+    which has no derivative path: its delayed signal's curvature does not jump
+    where a switch's kink reaches the plant, so the delayed signal is smoother
+    and a longer step keeps the accuracy contract (measured: README,
+    "Accuracy and speed"). :meth:`step` picks the step of a variant.
+    """
 
     h: float = 0.001
     divergence_bound: float = 1000.0
     max_switches_per_step: int = 16
+    h_pi: float | None = None
+
+    def step(self, variant: str) -> float:
+        """The exact engine's step (s) for ``variant``.
+
+        Examples
+        --------
+        >>> n = Numerics(h=0.001, h_pi=0.0015)
+        >>> n.step("pi"), n.step("feedback")
+        (0.0015, 0.001)
+        """
+        return self.h_pi if variant == "pi" and self.h_pi is not None else self.h
 
 
 @dataclass(frozen=True)
@@ -169,10 +189,10 @@ class Model:
 
 
 def with_plant(model: Model, **changes: float) -> Model:
-    """The model with some Table 1 parameters changed, validated, and a step that still divides ``Td``.
+    """The model with some Table 1 parameters changed, validated, and steps that still divide ``Td``.
 
     The exact engine needs ``Td = m h`` with whole ``m``: when ``Td`` changes,
-    ``h`` becomes the largest ``Td / m`` not above the model's own step.
+    ``h`` (and ``h_pi``) become the largest ``Td / m`` not above the model's own.
 
     Examples
     --------
@@ -187,9 +207,10 @@ def with_plant(model: Model, **changes: float) -> Model:
         _entry("with_plant", "plant", key, {"value": value, "unit": PLANT_KEYS[key][0]}, PLANT_KEYS[key][0],
                PLANT_KEYS[key][1], {})
     plant = replace(model.plant, **{k: float(v) for k, v in changes.items()})
-    h0 = model.numerics.h
-    h = plant.Td / math.ceil(plant.Td / h0 - 1e-9)
-    return replace(model, plant=plant, numerics=replace(model.numerics, h=h))
+    def divides(h0):
+        return None if h0 is None else plant.Td / math.ceil(plant.Td / h0 - 1e-9)
+    numerics = replace(model.numerics, h=divides(model.numerics.h), h_pi=divides(model.numerics.h_pi))
+    return replace(model, plant=plant, numerics=numerics)
 
 
 def _entry(path: str, section: str, key: str, raw: Any, unit: str, positive: bool, sources):
@@ -285,6 +306,7 @@ def load_model(path: str | Path | None = None) -> Model:
         raise StudyError(f"{spath}: [backlash] model {bmodel!r} is unknown; use one of {list(BACKLASH_MODELS)}")
     numerics = Numerics(
         h=num.get("h", Numerics.h),
+        h_pi=num.get("h_pi"),
         divergence_bound=num.get("divergence_bound", Numerics.divergence_bound),
         max_switches_per_step=int(num.get("max_switches_per_step", Numerics.max_switches_per_step)),
     )

@@ -82,7 +82,7 @@ def test_trajectory_matches_oracle_everywhere(oracle_cache):
     assert np.all(r.Ts[inside] == 0.0)
     # away from the switch instants (located to ~1e-9 s by both), the oracle agrees: no torque
     far = inside & (np.min(np.abs(r.t[:, None] - o.switch_times[None, :]), axis=1) > 1e-6)
-    assert far.sum() > 500 and np.max(np.abs(o.Ts(r.t[far]))) < 1e-9
+    assert far.sum() > 300 and np.max(np.abs(o.Ts(r.t[far]))) < 1e-9  # 384 grid points in the play at 1.5 ms
 
 
 @pytest.mark.slow

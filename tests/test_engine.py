@@ -94,7 +94,7 @@ def test_zero_play_is_the_rigid_gear(model, bm):
 
 
 def test_chattering_is_capped_and_flagged_never_a_loop(model):
-    capped = dataclasses.replace(model, numerics=Numerics(h=model.numerics.h, max_switches_per_step=1))
+    capped = dataclasses.replace(model, numerics=dataclasses.replace(model.numerics, max_switches_per_step=1))
     # a play of 1e-6 degree: the gear crosses it twice within single steps
     r = study.simulate(capped, "pi", PAPER_GAINS, "physical", backlash_deg=1e-6)
     assert r.metrics["chattering"] and np.isfinite(r.metrics["itae"])

@@ -19,14 +19,15 @@ STABLE_VARIANTS = ["pi", "parallel", "feedback"]
 def test_no_backlash_matches_python_control_step_response(model, variant):
     r = study.simulate(model, variant, PAPER_GAINS, "none")
     sys = linear.loop_statespace(model.plant, variant, PAPER_GAINS, pade_order=7)
-    wl = np.asarray(ct.step_response(sys, T=r.t).outputs[0]).ravel()
-    d = np.abs(wl - r.wl)
+    grid = r.t[: int(r.t[-1] / r.params["h_s"] + 1e-9) + 1]  # the whole steps (pi's 1.5 ms leave a short last one)
+    wl = np.asarray(ct.step_response(sys, T=grid).outputs[0]).ravel()
+    d = np.abs(wl - r.wl[: grid.size])
     # the Pade approximant passes part of the step at t = 0 instead of Td (its
     # feedthrough), most visibly through the derivative paths; once that has
     # decayed the exact delay and the Pade(7) loop agree to the engine's accuracy
     assert d.max() < 5e-6
     # engine at h = 0.5 ms: the Hermite pieces of the delayed signals, O(h^4)
-    assert d[r.t > 0.05].max() < 1e-7
+    assert d[grid > 0.05].max() < 1e-7
 
 
 def test_no_backlash_agreement_tightens_with_the_step(model):

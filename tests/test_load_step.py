@@ -98,12 +98,13 @@ def test_load_at_time_zero_against_oracle():
 
 def test_rigid_loop_is_linear_in_the_load():
     """Without backlash the loop is linear: the speed's deviation from the unloaded response scales with the load."""
-    base = study.simulate(MODEL, scenario=scenario(bm="none", load=0.0))
-    d1 = study.simulate(MODEL, scenario=scenario(bm="none", load=1.0)).wl - base.wl
-    d3 = study.simulate(MODEL, scenario=scenario(bm="none", load=3.0)).wl - base.wl
+    t_load = 2.4  # on the grid of pi's own step (1.5 ms), which the unloaded run takes
+    base = study.simulate(MODEL, scenario=scenario(bm="none", load=0.0, t_load=t_load))
+    d1 = study.simulate(MODEL, scenario=scenario(bm="none", load=1.0, t_load=t_load)).wl - base.wl
+    d3 = study.simulate(MODEL, scenario=scenario(bm="none", load=3.0, t_load=t_load)).wl - base.wl
     assert np.abs(d1).max() > 1e-3
     np.testing.assert_allclose(d3, 3 * d1, atol=1e-10)
-    assert np.all(d1[base.t <= T_LOAD] == 0.0)  # causal: nothing before the step
+    assert np.all(d1[base.t <= t_load] == 0.0)  # causal: nothing before the step
 
 
 def test_integral_action_rejects_the_load():
@@ -134,3 +135,14 @@ def test_bad_load_steps(kw, match):
 def test_casadi_refuses_a_load_step():
     with pytest.raises(StudyError, match="load step"):
         study.simulate(MODEL, scenario=scenario(), engine="casadi")
+
+
+def test_a_load_step_off_the_pi_grid_runs_on_the_model_step():
+    """pi steps by h_pi (1.5 ms) where the load step falls on that grid (2.4 s), by h (1 ms) where not (2.5 s)."""
+    from study.engine import step_s
+    assert step_s(MODEL, scenario(t_load=2.4)) == 0.0015
+    assert step_s(MODEL, scenario(t_load=2.5)) == 0.001
+    assert step_s(MODEL, scenario(variant="parallel", t_load=2.4)) == 0.001
+    assert step_s(MODEL, study.Scenario.from_model(MODEL, variant="pi")) == 0.0015
+    r = study.simulate(MODEL, scenario=scenario(t_load=2.5))
+    assert r.params["h_s"] == 0.001 and np.isfinite(r.metrics["iae_load"])

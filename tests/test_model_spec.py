@@ -66,3 +66,16 @@ def test_a_users_drive_is_another_file(tmp_path):
     assert math.isclose(study.simulate(study.load_model(same), "pi", backlash_model="none").metrics["itae"], r0, rel_tol=0)
     # a lighter load answers faster: ITAE drops (measured 0.0227 vs 0.0718), by far more than the engine's ~1e-7 error
     assert r1 < 0.9 * r0
+
+
+def test_the_pi_loop_has_a_step_of_its_own(tmp_path, model):
+    """h_pi (Td/4) for pi, whose delayed signal is smoother; h (Td/6) for the others; h where h_pi is unset."""
+    from study.model_spec import with_plant
+    assert model.numerics.step("pi") == 0.0015 and model.numerics.step("parallel") == 0.001
+    m = with_plant(model, Td=0.0045)  # both steps become the largest Td / n not above the model's
+    assert m.numerics.step("pi") == pytest.approx(0.0045 / 3) and m.numerics.h == pytest.approx(0.0045 / 5)
+    f = write(tmp_path, re.sub(r"h_pi = \{[^\n]*\n", "", PAPER))
+    assert study.load_model(f).numerics.step("pi") == 0.001
+    f = write(tmp_path, PAPER.replace("h_pi = { value = 0.0015,", "h_pi = { value = -0.0015,", 1))
+    with pytest.raises(study.StudyError, match=r"\[numerics\] h_pi must be > 0"):
+        study.load_model(f)

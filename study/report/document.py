@@ -32,6 +32,12 @@ from .paper_gains import published
 from .timing import latest_per_stage
 
 
+
+def _steps_ms(model) -> str:
+    """The exact engine's steps, in words: "1 ms" or "1.5 ms for `pi`, 1 ms for the others"."""
+    h, h_pi = model.numerics.h, model.numerics.step("pi")
+    return f"{1e3 * h:g} ms" if h_pi == h else f"{1e3 * h_pi:g} ms for `pi`, {1e3 * h:g} ms for the other structures"
+
 def fmt(x, spec: str = ".4g") -> str:
     """A number for the text; ``-`` for missing."""
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
@@ -264,7 +270,7 @@ def methods_section(model: Model, t: dict, prov: dict) -> str:
         "and lag of the actuator, and four controller structures: `pi` (no compensator), `parallel` "
         "(`C e + P e`), `series` (`P C e`) and `feedback` (`C e - P wm`).",
         f"- **Simulation** (`study/kernel.py`, behind `study/engine.py`): exact per-mode step maps with every "
-        f"backlash switch located in time; step {1e3 * model.numerics.h:g} ms. Against the independent CasADi "
+        f"backlash switch located in time; steps of {_steps_ms(model)}. Against the independent CasADi "
         f"event-driven integrator, the ITAE of Table 3's gains agrees to {fmt(ec_itae['rel_diff'].max(), '.1e')} relative or better "
         "([`tables/engine_check.csv`](tables/engine_check.csv)); the test suite checks the engine against a "
         "tight-tolerance `solve_ivp` oracle.",
@@ -544,7 +550,7 @@ def obstacles_section(model: Model, t: dict, prov: dict) -> str:
         ("search bounds and initial population", "bounds above, uniform start; Table 3 +-50 % and 5x wider reported",
          "[4.5](#bounds)"),
         ("handling of infeasible or unstable candidates", "finite penalties above any feasible ITAE", "[3](#methods)"),
-        ("solver and step of Simulink", f"exact switching, {1e3 * model.numerics.h:g} ms steps", "[3](#methods)"),
+        ("solver and step of Simulink", f"exact switching, steps of {_steps_ms(model)}", "[3](#methods)"),
     ], columns=["open point", "choice", "measured in"])
     return _lines('## 6. Obstacles: what the paper leaves open, and what was chosen <a id="obstacles"></a>\n',
                   md_table(obstacles, {c: (c, "") for c in obstacles.columns}) + "\n")
