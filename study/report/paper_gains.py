@@ -21,7 +21,8 @@ stable, diverged, t_diverged_s, itae ... settled, n_switches, chattering
     SPEC section 7 and the engine's diagnostics.
 time_to_r0_s
     First time ``wl`` reaches ``r0`` (a 0-100 % rise time, another reading of
-    "rise time"); from the 1 ms output grid, linearly interpolated.
+    "rise time"); from the engine's output grid (1 ms; 1.5 ms for ``pi``), linearly interpolated (within
+    about 2e-5 s).
 itae_rel_err, overshoot_err_pp, rise_err_s
     Against the paper's ``[published]`` values: ``itae / itae_paper - 1``,
     ``overshoot - overshoot_paper`` (percentage points) and
