@@ -69,6 +69,12 @@ def herm(s, y0, y1, m0, m1):
 
 
 @jit_inline
+def cubic_slope(y0, y1, m0, m1):
+    """The cubic's slope ``p'(s) = qa s^2 + qb s + m0``: ``(qa, qb)``; ``qb`` is also its curvature at 0."""
+    return 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1, -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
+
+
+@jit_inline
 def bump(y0, y1, m0, m1, k0, k1):
     """The bump ``(p0, p1)`` that turns the cubic Hermite piece into the quintic with scaled curvatures ``k0, k1``.
 
@@ -76,7 +82,8 @@ def bump(y0, y1, m0, m1, k0, k1):
     cubic's own curvatures at the ends are ``p''(0)`` and ``p''(1)`` below, the
     bump's ``2 p0`` and ``2 p1``.
     """
-    return 0.5 * (k0 - (-6 * y0 - 4 * m0 + 6 * y1 - 2 * m1)), 0.5 * (k1 - (6 * y0 + 2 * m0 - 6 * y1 + 4 * m1))
+    qb = cubic_slope(y0, y1, m0, m1)[1]
+    return 0.5 * (k0 - qb), 0.5 * (k1 - (6 * y0 + 2 * m0 - 6 * y1 + 4 * m1))
 
 
 @jit_inline
@@ -164,8 +171,7 @@ def is_quiet(y0, y1, m0, m1, r0):
     exit from the band, both at its end. Written without branches (``&``, not
     ``and``), so that the kernel's lanes test it as SIMD vectors.
     """
-    qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
-    qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
+    qa, qb = cubic_slope(y0, y1, m0, m1)
     sv = -qb / (2 * qa)  # inf or NaN where qa = 0: every comparison below is then False
     turns = (qa != 0.0) & (0.0 < sv) & (sv < 1.0) & ((qa * sv * sv + qb * sv + m0) * m0 <= 0.0)
     e0 = r0 - y0
@@ -191,10 +197,7 @@ def accumulate(acc, t0, t1, y0, y1, dy0, dy1, ddy0, ddy1, r0):
     m0 = H * dy0
     m1 = H * dy1
     p0, p1 = bump(y0, y1, m0, m1, H * H * ddy0, H * H * ddy1)
-    if not is_quiet(y0, y1, m0, m1, r0):
-        add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0)
-        return
-    add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0)
+    _add_piece(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0)
 
 
 @jit
@@ -203,12 +206,16 @@ def accumulate_cubic(acc, t0, t1, y0, y1, dy0, dy1, r0):
     H = t1 - t0
     if H <= 0.0:
         return
-    m0 = H * dy0
-    m1 = H * dy1
+    _add_piece(acc, t0, t1, H, y0, y1, H * dy0, H * dy1, 0.0, 0.0, r0)
+
+
+@jit_inline
+def _add_piece(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0):
+    """A piece (``H > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``): quiet, or split."""
     if not is_quiet(y0, y1, m0, m1, r0):
-        add_split(acc, t0, H, y0, y1, m0, m1, 0.0, 0.0, r0)
+        add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0)
         return
-    add_quiet(acc, t0, t1, H, y0, y1, m0, m1, 0.0, 0.0, r0)
+    add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0)
 
 
 @jit_inline
@@ -274,8 +281,7 @@ def _refine_critical(r, y0, y1, m0, m1, p0, p1):
     factor); kept where a step would leave (0, 1)."""
     if r >= 1.0 or (p0 == 0.0 and p1 == 0.0):
         return r
-    qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
-    qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
+    qa, qb = cubic_slope(y0, y1, m0, m1)
     for _ in range(3):
         d2 = 2 * qa * r + qb
         if d2 == 0.0:
@@ -290,8 +296,7 @@ def _refine_critical(r, y0, y1, m0, m1, p0, p1):
 @jit
 def _critical_points(y0, y1, m0, m1):
     """The cubic's critical points in (0, 1), ascending; 2.0 stands for none."""
-    qa = 6 * y0 + 3 * m0 - 6 * y1 + 3 * m1
-    qb = -6 * y0 - 4 * m0 + 6 * y1 - 2 * m1
+    qa, qb = cubic_slope(y0, y1, m0, m1)
     qc = m0
     r1 = 2.0
     r2 = 2.0

@@ -32,11 +32,11 @@ from .paper_gains import published
 from .timing import latest_per_stage
 
 
-
 def _steps_ms(model) -> str:
     """The exact engine's steps, in words: "1 ms" or "1.5 ms for `pi`, 1 ms for the others"."""
     h, h_pi = model.numerics.h, model.numerics.step("pi")
     return f"{1e3 * h:g} ms" if h_pi == h else f"{1e3 * h_pi:g} ms for `pi`, {1e3 * h:g} ms for the other structures"
+
 
 def fmt(x, spec: str = ".4g") -> str:
     """A number for the text; ``-`` for missing."""
