@@ -87,16 +87,29 @@ def _maps(params_key: tuple, dynamics: str, h: float, r0: float, load_nm: float)
     WLA = np.einsum("sj,sji->si", D.A[:, 1, :], D.A)
     WLB = np.einsum("sj,sjk->sk", D.A[:, 1, :], D.B)
     WLc = np.einsum("sj,sj->s", D.A[:, 1, :], D.c)
-    return D, kernel.Maps(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.Ts_row,
-                          D.Ts0, D.H5, *(np.ascontiguousarray(a) for a in (GA, GB, Gc, WLA, WLB, WLc)))
+    M = kernel.Maps(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.Ts_row,
+                    D.Ts0, D.H5, *(np.ascontiguousarray(a) for a in (GA, GB, Gc, WLA, WLB, WLc)))
+    return D, M, _row_transform(D)
+
+
+def _row_transform(D) -> tuple[np.ndarray, ...]:
+    """The maps ``T`` (6, slots * width) with ``C @ T`` a derived row of :func:`_rows` in every slot at once:
+    ``A, B, c, A A, A B, A c`` (six products of (2n, 6) rows: six ``einsum`` calls cost a simulation 15 us)."""
+    c = D.c[:, :, None]
+    return tuple(np.ascontiguousarray(a.transpose(1, 0, 2).reshape(a.shape[1], -1))
+                 for a in (D.A, D.B, c, D.A @ D.A, D.A @ D.B, D.A @ c))
 
 
 def step_s(model, scenario) -> float:
     """The exact engine's step (s) for a scenario: the model's step for its variant (``Numerics.step``), or
     the model's step ``h`` where a load step does not fall on that grid (the load step must, to stay exact)."""
-    h = model.numerics.step(scenario.variant)
+    return _step_s(model.numerics, scenario)
+
+
+def _step_s(numerics, scenario) -> float:
+    h = numerics.step(scenario.variant)
     if scenario.has_load_step and not _on_grid(scenario.load_step_time_s, h):
-        return model.numerics.h
+        return numerics.h
     return h
 
 
@@ -105,23 +118,30 @@ def _on_grid(t: float, h: float) -> bool:
 
 
 def _setup(model, scenario):
-    """The shared maps and the run's settings."""
-    p = param_vector(model.plant, scenario.alpha)
-    h = step_s(model, scenario)
+    """The parameters, the shared maps, the row transform (:func:`_row_transform`) and the run's settings."""
+    return _setup_for(model.plant, model.numerics, scenario)
+
+
+@lru_cache(maxsize=64)
+def _setup_for(plant, numerics, scenario):
+    # what a run takes from the model: its plant and numerics (frozen, hashable), so the setup is cached per scenario
+    p = param_vector(plant, scenario.alpha)
+    p.setflags(write=False)
+    h = _step_s(numerics, scenario)
     n_steps = max(1, math.ceil(scenario.horizon / h - 1e-9))
     if n_steps > MAX_STEPS:
         raise StudyError(f"horizon {scenario.horizon:g} s is {n_steps:.3g} steps of {h:g} s, above the limit of "
                          f"{MAX_STEPS:.0e}; shorten --horizon")
-    D, M = _maps(tuple(float(v) for v in p), scenario.dynamics, h, scenario.r0, scenario.load_step_nm)
+    D, M, T = _maps(tuple(float(v) for v in p), scenario.dynamics, h, scenario.r0, scenario.load_step_nm)
     k_load = _load_step_index(scenario, h)
     slot0 = 2 if scenario.dynamics == "none" else 1
     settings = kernel.Settings(
         h=h, m=int(D.m), r0=scenario.r0, n_steps=n_steps, t_end=scenario.horizon,
-        slot0=slot0 + kernel.LOADED if k_load == 0 else slot0, bound=model.numerics.divergence_bound * scenario.r0,
-        cap=int(model.numerics.max_switches_per_step), Tc=model.plant.Tc, has_b=scenario.variant != "pi",
+        slot0=slot0 + kernel.LOADED if k_load == 0 else slot0, bound=numerics.divergence_bound * scenario.r0,
+        cap=int(numerics.max_switches_per_step), Tc=plant.Tc, has_b=scenario.variant != "pi",
         k_load=k_load,
     )
-    return p, D, M, settings
+    return p, D, M, T, settings
 
 
 def _load_step_index(scenario, h: float) -> int:
@@ -135,31 +155,32 @@ def _load_step_index(scenario, h: float) -> int:
     return int(k)
 
 
-def _rows(scenario, p, D, G) -> kernel.Rows:
+def _rows(scenario, p, D, T, G) -> kernel.Rows:
     """Controller rows of gain sets G (n, 4), one row each, with their slope and curvature rows per mode slot.
 
     With ``x' = A x + B u + c`` in slot s: ``a' = CaA x + CaB u + Cac`` and
     ``CaA x' = CaAA x + CaAB u + CaAc`` (the same for b), so that the quiet step
     gets the delayed signals' slopes and curvatures from the new state directly.
+    ``T`` is :func:`_row_transform`'s.
     """
     Ca, Da, Cb, Db = controller_rows(scenario.dynamics, scenario.variant, p, G)
-    n = G.shape[0]
+    n, n_slots = G.shape[0], D.A.shape[0]
     C = np.concatenate([Ca, Cb])  # a's rows, then b's: one product each for both signals
-    CA = np.einsum("nj,sji->nsi", C, D.A)  # C A[s]
-    derived = (CA, np.einsum("nj,sjk->nsk", C, D.B), C @ D.c.T, np.einsum("nsj,sji->nsi", CA, D.A),
-               np.einsum("nsj,sjk->nsk", CA, D.B), np.einsum("nsj,sj->ns", CA, D.c))
+    derived = []
+    for Tk in T:  # A, B, c, A A, A B, A c
+        d = (C @ Tk).reshape(2 * n, n_slots, -1)
+        d = d[:, :, 0] if d.shape[2] == 1 else d
+        derived.append((d[:n], d[n:]))  # contiguous, as the kernel's rows are
+    (CaA, CbA), (CaB, CbB), (Cac, Cbc), (CaAA, CbAA), (CaAB, CbAB), (CaAc, CbAc) = derived
     r0 = scenario.r0
-    (CaA, CaB, Cac, CaAA, CaAB, CaAc), (CbA, CbB, Cbc, CbAA, CbAB, CbAc) = ([d[:n] for d in derived],
-                                                                          [d[n:] for d in derived])
-    return kernel.Rows(*(np.ascontiguousarray(a) for a in (Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB, Cac, Cbc,
-                                                           CaAA, CbAA, CaAB, CbAB, CaAc, CbAc)))
+    return kernel.Rows(Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB, Cac, Cbc, CaAA, CbAA, CaAB, CbAB, CaAc, CbAc)
 
 
 def kernel_inputs(model, scenario, G: np.ndarray):
     """The kernel's arguments for gain sets G (n, 4): shared maps, settings, controller rows (``kernel.Maps``,
     ``kernel.Settings``, ``kernel.Rows``); ``bench/bench_kernel.py`` times the kernel on them."""
-    p, D, M, S = _setup(model, scenario)
-    return M, S, _rows(scenario, p, D, G)
+    p, D, M, T, S = _setup(model, scenario)
+    return M, S, _rows(scenario, p, D, T, G)
 
 
 class ExactEngine:
@@ -176,8 +197,7 @@ class ExactEngine:
         flags = np.zeros(n, np.int64)
         nsw = np.zeros(n, np.int64)
         block = _block(S, M)
-        rec = new_record(0, 0)
-        kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec)
+        kernel.run_population(M, S, Rw, block, acc, flags, nsw, NO_RECORD)
         return acc, flags, nsw
 
     @staticmethod
@@ -187,7 +207,7 @@ class ExactEngine:
         block = _block(S, M)
         acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
         if not trajectory:
-            kernel.run_population(M, S, Rw, block, acc, flags, nsw, new_record(0, 0))
+            kernel.run_population(M, S, Rw, block, acc, flags, nsw, NO_RECORD)
             return Trace(acc[0], int(flags[0]), int(nsw[0]))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
             raise StudyError(f"a trajectory of {S.n_steps:.3g} steps is above the limit of {MAX_TRAJECTORY_POINTS:.0e} "
@@ -227,3 +247,6 @@ def new_record(n: int, n_sw: int) -> kernel.Record:
     """Room for a trajectory of n points and n_sw switches (0, 0: none kept)."""
     return kernel.Record(np.zeros(n), np.zeros((n, 6)), np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n),
                          np.zeros(n_sw), np.zeros(n_sw, np.int64))
+
+
+NO_RECORD = new_record(0, 0)  # no trajectory kept: empty arrays, never written, shared by every run

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .plant import controller_rows, mode_matrices, param_vector
 
@@ -103,30 +104,60 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
     Assembled directly, so that one batched ``eigvals`` call serves a GA
     population; a test checks their eigenvalues against python-control's poles.
     """
+    Ca, Cb = _gain_rows(plant, variant, gains)
+    return _assemble(_loop_parts(plant, variant, pade_order), Ca, Cb)
+
+
+def _gain_rows(plant, variant: str, gains):
+    """The rows of ``a`` and ``b`` of gain sets ``gains`` on the contact loop's states (``_KEEP``)."""
     G = np.atleast_2d(np.asarray(gains, dtype=float))
-    p, A, B, Ap, Bp, Cp, Dp = _loop_parts(plant, variant, pade_order)
-    Ca, _Da, Cb, _Db = controller_rows("none", variant, p, G)
-    Ca, Cb = Ca[:, _KEEP], Cb[:, _KEEP]
-    n, npd, m = A.shape[0], Ap.shape[0], G.shape[0]
-    Acl = np.zeros((m, n + 2 * npd, n + 2 * npd))
-    b0, b1 = B[:, 0], B[:, 1]
-    Acl[:, :n, :n] = A + Dp[0, 0] * (b0[None, :, None] * Ca[:, None, :] + b1[None, :, None] * Cb[:, None, :])
-    Acl[:, :n, n:n + npd] = b0[:, None] @ Cp
-    Acl[:, :n, n + npd:] = b1[:, None] @ Cp
-    Acl[:, n:n + npd, :n] = Bp[None, :, :1] * Ca[:, None, :]
-    Acl[:, n:n + npd, n:n + npd] = Ap
-    Acl[:, n + npd:, :n] = Bp[None, :, :1] * Cb[:, None, :]
-    Acl[:, n + npd:, n + npd:] = Ap
+    Ca, _Da, Cb, _Db = controller_rows("none", variant, _loop_parts(plant, variant, PADE_ORDER).p, G)
+    return Ca[:, _KEEP], Cb[:, _KEEP]
+
+
+def _assemble(parts: _LoopParts, Ca: np.ndarray, Cb: np.ndarray | None) -> np.ndarray:
+    """The loop matrices of rows ``Ca``, ``Cb`` (m, n): the plant, then the delays of ``a`` and of ``b``
+    (without ``b``'s when ``Cb`` is None: the loop without that undriven block)."""
+    n, npd = parts.A.shape[0], parts.Ap.shape[0]
+    fixed = parts.fixed if Cb is not None else parts.fixed[:n + npd, :n + npd]
+    Acl = np.repeat(fixed[None], Ca.shape[0], axis=0)
+    drive = parts.B[None, :, 0, None] * Ca[:, None, :]
+    if Cb is not None:
+        drive = drive + parts.B[None, :, 1, None] * Cb[:, None, :]
+        Acl[:, n + npd:, :n] = parts.Bp[None, :, None] * Cb[:, None, :]
+    Acl[:, :n, :n] += parts.Dp * drive
+    Acl[:, n:n + npd, :n] = parts.Bp[None, :, None] * Ca[:, None, :]
     return Acl
 
 
+class _LoopParts(NamedTuple):
+    """What the loop matrices take from the plant alone: the parameters, the contact mode's ``A`` and ``B``
+    (``_KEEP``), the delay's realisation (``Ap``, ``Bp`` column, ``Dp``) and the gain-free entries (``fixed``)."""
+
+    p: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    Ap: np.ndarray
+    Bp: np.ndarray
+    Dp: float
+    fixed: np.ndarray
+
+
 @lru_cache(maxsize=64)
-def _loop_parts(plant, variant: str, pade_order: int):
-    """What :func:`loop_matrices` takes from the plant alone: parameters, contact A and B, the delay's realisation."""
+def _loop_parts(plant, variant: str, pade_order: int) -> _LoopParts:
     p = param_vector(plant, 0.0)
     mm = mode_matrices("none", variant, p)[1]
-    parts = (p, mm.A[np.ix_(_KEEP, _KEEP)], mm.B[_KEEP], *_pade_ss(plant.Td, pade_order))
-    for a in parts:
+    A, B = mm.A[np.ix_(_KEEP, _KEEP)], mm.B[_KEEP]
+    Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)
+    n, npd = A.shape[0], Ap.shape[0]
+    fixed = np.zeros((n + 2 * npd, n + 2 * npd))
+    fixed[:n, :n] = A
+    fixed[:n, n:n + npd] = B[:, :1] @ Cp
+    fixed[:n, n + npd:] = B[:, 1:2] @ Cp
+    fixed[n:n + npd, n:n + npd] = Ap
+    fixed[n + npd:, n + npd:] = Ap
+    parts = _LoopParts(p, A, B, Ap, np.ascontiguousarray(Bp[:, 0]), float(Dp[0, 0]), fixed)
+    for a in (p, A, B, Ap, parts.Bp, fixed):
         a.setflags(write=False)  # cached: shared by every call
     return parts
 
@@ -144,12 +175,26 @@ def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> 
     approximant's poles: the eigenvalues are those of the rest and of that
     block (10 x 10 and a cached 5 x 5 instead of 15 x 15: two thirds of the time).
     """
-    Acl = loop_matrices(plant, variant, gains, pade_order)
-    npd = pade_order
-    if not Acl[:, -npd:, :-npd].any():
-        rest = np.linalg.eigvals(Acl[:, :-npd, :-npd]).real.max(axis=1)
+    Ca, Cb = _gain_rows(plant, variant, gains)
+    parts = _loop_parts(plant, variant, pade_order)
+    if not Cb.any():
+        rest = _max_real_eigenvalue(_assemble(parts, Ca, None))
         return np.maximum(rest, _pade_max_real(plant.Td, pade_order))
-    return np.linalg.eigvals(Acl).real.max(axis=1)
+    return _max_real_eigenvalue(_assemble(parts, Ca, Cb))
+
+
+def _max_real_eigenvalue(A: np.ndarray) -> np.ndarray:
+    """The largest real part of the eigenvalues of each matrix of the stack ``A`` (m, n, n).
+
+    One matrix goes to LAPACK's ``dgeev`` directly: numpy's ``eigvals`` sets up
+    its stacked call for 8 of its 20 us (10 x 10); the same routine, the same bits.
+    """
+    if A.shape[0] == 1:
+        wr, _wi, _vl, _vr, info = lapack.dgeev(np.asfortranarray(A[0]), compute_vl=0, compute_vr=0, overwrite_a=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("Eigenvalues did not converge")
+        return wr.max(keepdims=True)
+    return np.linalg.eigvals(A).real.max(axis=1)
 
 
 @lru_cache(maxsize=16)

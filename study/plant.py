@@ -37,6 +37,7 @@ play. Each mode leaves through guards ``g(x) = 0``, crossed from ``g < 0``.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import cache, lru_cache
 
@@ -255,6 +256,29 @@ def _ctrl_map(backlash_model: str, variant: str, n: int):
     return _matrix_functions(backlash_model, variant)[1].map(n, [True, False], [False] * 4, {})
 
 
+_buffers = threading.local()  # per thread: a CasADi buffer holds pointers to its arrays, and Dask runs threads
+
+
+def _rows_buffer(backlash_model: str, variant: str, n: int):
+    """This thread's CasADi buffer of the controller rows of n gain sets, with the arrays it reads and writes."""
+    cache = getattr(_buffers, "by_key", None)
+    if cache is None:
+        cache = _buffers.by_key = {}
+    key = (backlash_model, variant, n)
+    if key not in cache:
+        if len(cache) > 16:  # populations of many sizes: keep a few
+            cache.clear()
+        p, gains = np.zeros(len(PARAM_NAMES)), np.zeros((n, 4))
+        out = (np.zeros((n, N_STATES)), np.zeros(n), np.zeros((n, N_STATES)), np.zeros(n))
+        buf, evaluate = _ctrl_map(backlash_model, variant, n).buffer()
+        buf.set_arg(0, memoryview(p))
+        buf.set_arg(1, memoryview(gains))  # (n, 4) row-major is CasADi's (4, n) column-major
+        for i, a in enumerate(out):
+            buf.set_res(i, memoryview(a))
+        cache[key] = (p, gains, out, buf, evaluate)
+    return cache[key]
+
+
 def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.ndarray):
     """Rows of the delayed signals for gain sets ``gains`` (shape (n, 4)).
 
@@ -262,19 +286,13 @@ def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.
     ``b = Cb @ x + Db * r``; shapes (n, 6), (n,), (n, 6), (n,).
 
     Evaluated through CasADi's numeric buffers (``Function.buffer``), straight
-    from and into numpy arrays: a simulation asks for its rows twice (the
-    kernel, the linear test), and converting to and from ``DM`` cost 58 us a
-    call against 12-17 us with the buffer's own set-up (measured, one gain set).
+    from and into numpy arrays, one buffer per thread and size kept between
+    calls: converting to and from ``DM`` cost 29 us a call, a new buffer 11 us,
+    a kept one 3 us (measured, one gain set).
     """
-    gains = np.ascontiguousarray(np.atleast_2d(np.asarray(gains, dtype=float)))
-    n = gains.shape[0]
-    out = (np.zeros((n, N_STATES)), np.zeros(n), np.zeros((n, N_STATES)), np.zeros(n))
-    p = np.ascontiguousarray(p, dtype=float)
-    # a buffer per call: the kernel's callers run on threads (Dask), and a buffer holds its pointers
-    buf, evaluate = _ctrl_map(backlash_model, variant, n).buffer()
-    buf.set_arg(0, memoryview(p))
-    buf.set_arg(1, memoryview(gains))  # (n, 4) row-major is CasADi's (4, n) column-major
-    for i, a in enumerate(out):
-        buf.set_res(i, memoryview(a))
+    gains = np.atleast_2d(np.asarray(gains, dtype=float))
+    p_in, g_in, out, _buf, evaluate = _rows_buffer(backlash_model, variant, gains.shape[0])
+    p_in[:] = p
+    g_in[:] = gains
     evaluate()
-    return out
+    return tuple(a.copy() for a in out)

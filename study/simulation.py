@@ -52,13 +52,18 @@ def check_gains(gains) -> np.ndarray:
         raise StudyError(f"gains must have 4 entries (kp, ki, kp1, kd1) per set, got shape {G.shape}")
     if G.shape[0] == 0:
         raise StudyError("gains: the population is empty; give at least one gain set (kp, ki, kp1, kd1)")
+    if not ((G >= 0.0) & (G <= MAX_GAIN)).all():  # NaN fails both: one test passes a valid population
+        _reject_gains(G)
+    return G
+
+
+def _reject_gains(G: np.ndarray):
+    """Raise the error that says what is wrong with gain sets G that failed :func:`check_gains`'s test."""
     if not np.all(np.isfinite(G)):
         raise StudyError("gains must be finite (no NaN or inf)")
     if np.any(G < 0):
         raise StudyError("gains must be >= 0 (SPEC: positivity of controller gains)")
-    if np.any(G > MAX_GAIN):
-        raise StudyError(f"gains must be at most {MAX_GAIN:g} (study.simulation.MAX_GAIN), got {G.max():g}")
-    return G
+    raise StudyError(f"gains must be at most {MAX_GAIN:g} (study.simulation.MAX_GAIN), got {G.max():g}")
 
 
 def _resolve(model, scenario, **settings) -> tuple[Model, Scenario]:
