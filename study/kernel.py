@@ -36,8 +36,11 @@ at a time:
    not quiet overwrites its own in its full step); :func:`lanes_metric` adds
    the metric piece;
 2. lane by lane, a lane whose step is not quiet runs :func:`full_step` for that step:
-   :func:`fast_step` and :func:`guard_test`, and :func:`slow_step` where the
-   step may hold a switch or its delayed interval holds a past one: the state's
+   :func:`fast_step` and :func:`guard_test`; where the delayed interval holds
+   one past switch, :func:`echo_step` (the map of one input piece extended
+   over the step, plus the response to the other's difference from it, from
+   zero at the kink); and :func:`slow_step` where the step may hold a switch,
+   or the echo step cannot take it: the state's
    Taylor series in the step (:func:`series`), the switch located on the
    guard's polynomial (:func:`locate_switch`), the switch itself
    (:func:`take_switch`), the rest of the step in the new mode; where the
@@ -481,11 +484,17 @@ def fast_map(Phi, GamH, aff, s, x, ra, rb, ja, jb, has_b, xn):
 def fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue):
     """:func:`fast_map`, with the slope ``xd`` at the step's end and the inputs there ``ue`` (the full step)."""
     fast_map(Phi, GamH, aff, s, x, ra, rb, ja, jb, has_b, xn)
+    _end_inputs(ra, rb, jb, h, ue)
+    _deriv(A, B, c, s, xn, ue[0], ue[1], xd)
+
+
+@jit_step
+def _end_inputs(ra, rb, jb, h, ue):
+    """The inputs a, b and their slopes at the step's end (left limits of register entry ``jb``) into ue."""
     ue[0] = ra[jb, RV]
     ue[1] = rb[jb, RV]
     ue[2] = ra[jb, RFL] / h
     ue[3] = rb[jb, RFL] / h
-    _deriv(A, B, c, s, xn, ue[0], ue[1], xd)
 
 
 @jit_step
@@ -638,18 +647,25 @@ def series(A, B, c, K, s, z, h, X):
     for i in range(NX):
         X[0, i] = z[i]
     for k in range(min(NC, Ks)):  # the inputs' terms
-        inv = h / (k + 1)
-        top = 0.0
-        for i in range(NX):
-            v = c[s, i] if k == 0 else 0.0
-            v += B[s, i, 0] * z[IA + k] + B[s, i, 1] * z[IB + k]
-            for j in range(NX):
-                v += A[s, i, j] * X[k, j]
-            xk = v * inv
-            X[k + 1, i] = xk
-            top = max(top, abs(xk))
-        last = top
+        last = _input_term(A, B, c, s, z, X, k, h, True)
     return _free_terms(A[s], X, NC, Ks, h, TAYLOR_TOL * scale, last) if Ks > NC else Ks
+
+
+@jit_step
+def _input_term(A, B, c, s, z, X, k, h, with_c):
+    """Term k + 1 of the series while the inputs' quintics (in z) enter:
+    ``(k + 1) X[k+1] = h (A X[k] + B U[k] + c [k = 0, with_c])``; returns its largest entry."""
+    inv = h / (k + 1)
+    top = 0.0
+    for i in range(NX):
+        v = c[s, i] if (k == 0 and with_c) else 0.0
+        v += B[s, i, 0] * z[IA + k] + B[s, i, 1] * z[IB + k]
+        for j in range(NX):
+            v += A[s, i, j] * X[k, j]
+        xk = v * inv
+        X[k + 1, i] = xk
+        top = max(top, abs(xk))
+    return top
 
 
 @jit_step
@@ -694,23 +710,36 @@ def advance(X, K, z, delta, out):
     The six Horner recurrences run side by side (the degree outside, the state's entries inside): each is a
     chain of K dependent multiply-adds, so one after the other took their latency six times.
     """
+    _state_at(X, K, delta, out)
+    for o in (IA, IB):
+        _shift(z, o, delta, out)
+    out[NZ - 1] = z[NZ - 1]
+
+
+@jit_step
+def _state_at(X, K, delta, out):
+    """The state's series X (degree K) at fraction ``delta`` of the step, into ``out[:NX]``: Horner, the six
+    recurrences side by side."""
     for i in range(NX):
         out[i] = X[K, i]
     for k in range(K - 1, -1, -1):
         for i in range(NX):
             out[i] = out[i] * delta + X[k, i]
-    for o in (IA, IB):
-        # moving coefficients: d_i(delta) = sum_j C(j, i) c_j delta^(j - i)
-        for i in range(NC):
-            v = 0.0
-            binom = 1.0
-            dp = 1.0
-            for j in range(i, NC):
-                v += binom * z[o + j] * dp
-                dp *= delta
-                binom = binom * (j + 1) / (j + 1 - i)
-            out[o + i] = v
-    out[NZ - 1] = z[NZ - 1]
+
+
+@jit_step
+def _shift(z, o, delta, out):
+    """The moving coefficients ``z[o:o + NC]`` (powers of the step fraction) re-expanded ``delta`` later, into
+    out: ``d_i(delta) = sum_j C(j, i) c_j delta^(j - i)``."""
+    for i in range(NC):
+        v = 0.0
+        binom = 1.0
+        dp = 1.0
+        for j in range(i, NC):
+            v += binom * z[o + j] * dp
+            dp *= delta
+            binom = binom * (j + 1) / (j + 1 - i)
+        out[o + i] = v
 
 
 @jit_step
@@ -908,6 +937,131 @@ def slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec):
 
 
 # --------------------------------------------------------------------------
+# 2b. the echo step: a kink of the delayed inputs inside the step, without a Taylor step of the state
+#
+# One delay after a switch the inputs kink inside the step: the quiet map, which takes them as one quintic
+# over the step, does not hold, and the slow step redid the step as two Taylor pieces. In one mode the
+# response is linear in the inputs: the map of one piece's quintic extended over the whole step (the longer
+# piece, so that the extension stays well conditioned), plus the response to the other piece's difference
+# from it, which starts at zero at the kink (a short series of the state alone). The step then takes the
+# quiet step's guard test; where a guard may switch, or the kink's echo is to be stored (it needs the state
+# at the kink), the slow step does it as before.
+
+
+@jit_step
+def _map_data(Phi, GamH, aff, s, x, data, has_b, xn):
+    """:func:`fast_map` with the Hermite data of the delayed interval from ``data`` (:func:`_step_data`'s)."""
+    for i in range(NX):
+        v = aff[s, i]
+        for jj in range(NC):
+            v += GamH[s, i, jj] * data[jj]
+        if has_b:
+            for jj in range(NC):
+                v += GamH[s, i, NC + jj] * data[NC + jj]
+        for j in range(NX):
+            v += Phi[s, i, j] * x[j]
+        xn[i] = v
+
+
+@jit_step
+def _hermite_end(z, o, delta, data, od):
+    """Value, slope and curvature (times h, h^2) of the quintic ``z[o:o + NC]`` at fraction ``delta``: data[od:od + 3]."""
+    v = z[o + NC - 1]
+    d = (NC - 1) * z[o + NC - 1]
+    c2 = (NC - 1) * (NC - 2) * z[o + NC - 1]
+    for i in range(NC - 2, -1, -1):
+        v = v * delta + z[o + i]
+        if i >= 1:
+            d = d * delta + i * z[o + i]
+        if i >= 2:
+            c2 = c2 * delta + i * (i - 1) * z[o + i]
+    data[od] = v
+    data[od + 1] = d
+    data[od + 2] = c2
+
+
+@jit_step
+def _kink_response(M, s, D, h, cut, delta, X, out):
+    """The state at fraction ``delta`` of the step from a zero state at the kink, driven by inputs ``D``
+    (``D[IA:IA + NC]``, ``D[IB:IB + NC]``: coefficients in powers of the fraction from the kink); its series
+    ends where two terms in a row fall below ``cut``."""
+    A, Ks = M.A, M.K[s]
+    for i in range(NX):
+        X[0, i] = 0.0
+    last = 0.0
+    for k in range(min(NC, Ks)):
+        last = _input_term(A, M.B, M.c, s, D, X, k, h, False)
+    _state_at(X, _free_terms(A[s], X, NC, Ks, h, cut, last) if Ks > NC else Ks, delta, out)
+
+
+@jit_step
+def _echo_map(M, S, lane, sk):
+    """The end state ``xn`` of a step whose inputs kink at fraction ``sk`` (pieces in ``lane.pdat``, the delayed
+    interval's Hermite data in ``lane.data``): the longer piece's quintic mapped over the whole step, plus the
+    response to the other piece's difference from it, from zero at the kink."""
+    h, s = S.h, lane.ist[S_MODE]
+    z, z2, data, pdat, w = lane.z, lane.z2, lane.data, lane.pdat, lane.xdd
+    scale = 0.0
+    for q in range(NX):
+        scale = max(scale, abs(lane.x[q]))
+    for q in range(2 * NC):
+        scale = max(scale, abs(data[q]))
+    _set_piece(pdat, 0, sk, M.H5, h, z, lane.tmp)  # the left piece, from the step's start
+    for o in (IA, IB):
+        _shift(z, o, sk, z2)  # ... from the kink
+    long_left = sk >= 0.5
+    if long_left:  # the left piece's end data at the step's end
+        for o, od in ((IA, 0), (IB, NC)):
+            _hermite_end(z, o, 1.0, data, od + 3)
+    _set_piece(pdat, 1, 1.0 - sk, M.H5, h, z, lane.tmp)  # the right piece, from the kink
+    if not long_left:  # the right piece's start data at the step's start
+        for o, od in ((IA, 0), (IB, NC)):
+            _hermite_end(z, o, -sk, data, od)
+    sign = 1.0 if long_left else -1.0
+    for q in range(IA, IB + NC):
+        z2[q] = sign * (z[q] - z2[q])  # the short piece minus the long one's extension, from the kink
+    _kink_response(M, s, z2, h, TAYLOR_TOL * scale, 1.0 - sk if long_left else -sk, lane.X, w)
+    _map_data(M.Phi, M.GamH, M.aff, s, lane.x, data, S.has_b, lane.xn)
+    for i in range(NX):
+        if long_left:  # the response at the step's end
+            lane.xn[i] += w[i]
+        else:  # w, the response at the step's start from zero at the kink: its share at the end is -exp(A h) w
+            lane.xn[i] -= _dot_row(M.Phi, s, i, w)
+
+
+@jit_step
+def echo_step(M, S, C, lane, k, ja, jb):
+    """Step k whose delayed interval holds one kink, in one mode: True once done (``xn``, ``xd``, ``ue`` set);
+    False where the slow step is needed (several kinks, the kink's echo to store, a guard that may switch)."""
+    h = S.h
+    ist = lane.ist
+    s = ist[S_MODE]
+    if _delayed_kinks(lane.kinks, ist, (k - S.m) * h, h, lane.bp) != 1:
+        return False
+    sk = lane.bp[0]  # the kink, as a fraction of the step
+    if not (1e-12 < sk < 1.0 - 1e-12):  # a piece of zero length: the slow step's case
+        return False
+    # a switch's echo that _store_echo may store (an input whose slope may jump reaches a or b directly): the
+    # slow step's, which has the state at the kink and decides as it always did. Never for pi: its input b is
+    # zero, and a does not reach a directly
+    if lane.kinks[ist[S_KQ] % lane.kinks.shape[0], K_GEN] == 1.0 and (
+            C.CaB[s, 0] != 0.0 or C.CbB[s, 0] != 0.0
+            or (S.has_b and (C.CaB[s, 1] != 0.0 or C.CbB[s, 1] != 0.0))):
+        return False
+    _step_data(lane.ra, lane.rb, ja, jb, lane.data)
+    _piece_data(lane.kinks, ist[S_KQ], lane.data, h, 1, lane.pdat)
+    _echo_map(M, S, lane, sk)
+    _end_inputs(lane.ra, lane.rb, jb, h, lane.ue)
+    _deriv(M.A, M.B, M.c, s, lane.xn, lane.ue[0], lane.ue[1], lane.xd)
+    if guard_test(M.G, M.g0, M.ng, s, lane.x, lane.xn, lane.xd, lane.xdR, h):
+        return False
+    KR = lane.kinks.shape[0]
+    ist[S_KQ] += 1
+    lane.fst[F_KNEXT] = lane.kinks[ist[S_KQ] % KR, 0] if ist[S_KQ] < ist[S_KN] else np.inf
+    return True
+
+
+# --------------------------------------------------------------------------
 # 3. the register and 4. the metrics
 
 
@@ -1050,11 +1204,17 @@ def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     j = k - m
     s = ist[S_MODE]
     ist[S_NFULL] += 1
-    # a short last step or an echo of a past switch is slow for sure: the slow step rewrites xn, xd and ue
-    slow = dmax < 1.0 or fst[F_KNEXT] < (j + 1) * h
-    if not slow:
+    # a short last step is slow for sure, an echo of a past switch the echo step's or slow (either rewrites
+    # xn, xd and ue)
+    echo = dmax >= 1.0 and fst[F_KNEXT] < (j + 1) * h
+    if dmax < 1.0:
+        slow = True
+    elif echo:
+        slow = not echo_step(M, S, C, lane, k, ja, jb)
+    else:
         fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
-    if slow or guard_test(G, g0, ng, s, x, xn, xd, xdR, h):
+        slow = guard_test(G, g0, ng, s, x, xn, xd, xdR, h)
+    if slow:
         ist[S_NSLOW] += 1
         slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec)
         s = ist[S_MODE]

@@ -104,3 +104,26 @@ def test_chattering_is_capped_and_flagged_never_a_loop(model):
     assert r.metrics["itae"] == pytest.approx(free.metrics["itae"], rel=1e-3)
     # the cap is only flagged when a step really needs more switches than it allows
     assert not study.simulate(capped, "pi", PAPER_GAINS, "physical").metrics["chattering"]
+
+
+@pytest.mark.parametrize("variant, gains, slow_per_switch", [
+    ("pi", PAPER_GAINS, 1), ("parallel", (72.98, 143.5, 11.18, 0.311), 2)])
+def test_a_switchs_echo_is_not_a_slow_step_where_its_own_echo_needs_none(model, variant, gains, slow_per_switch):
+    """One delay after a switch the inputs kink inside a step; the echo step (``kernel.echo_step``) takes it
+    without the slow step's Taylor series, unless the kink's own echo is to be stored (the derivative path of
+    ``parallel``). So ``pi`` takes one slow step a switch, ``parallel`` two; the accuracy tests check the
+    results against the oracle."""
+    from study import kernel
+    from study.accumulator import N_ACC
+    from study.engine import kernel_inputs, new_record
+
+    scenario = study.Scenario(variant=variant, backlash_model="physical", horizon=5.0)
+    M, S, Rw = kernel_inputs(model, scenario, np.array([gains]))
+    block = kernel.new_block(S.m, S.cap, int(M.K.max()))
+    acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
+    kernel.run_population(M, S, Rw, block, acc, flags, nsw, new_record(0, 0))
+    ist = block.lanes.ist[0]
+    n = int(nsw[0])
+    assert n >= 5 and flags[0] == 0
+    assert ist[kernel.S_NFULL] >= 2 * n  # each switch and its echo take a full step
+    assert slow_per_switch * n <= ist[kernel.S_NSLOW] <= slow_per_switch * n + 2  # + the short last step
