@@ -1032,7 +1032,10 @@ def _echo_map(M, S, lane, sk):
 @jit_step
 def echo_step(M, S, C, lane, k, ja, jb):
     """Step k whose delayed interval holds one kink, in one mode: True once done (``xn``, ``xd``, ``ue`` set);
-    False where the slow step is needed (several kinks, the kink's echo to store, a guard that may switch)."""
+    False where the slow step is needed (several kinks, the kink's echo to store, a guard that may switch).
+
+    Inlined into :func:`full_step`: compiled on its own, a population with backlash was 4 % slower (0.239
+    against 0.229 ms a simulation), for 8 s less of the kernel's cold compile (68 against 76 s)."""
     h = S.h
     ist = lane.ist
     s = ist[S_MODE]
