@@ -1209,10 +1209,9 @@ def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     ist[S_NFULL] += 1
     # a short last step is slow for sure, an echo of a past switch the echo step's or slow (either rewrites
     # xn, xd and ue)
-    echo = dmax >= 1.0 and fst[F_KNEXT] < (j + 1) * h
     if dmax < 1.0:
         slow = True
-    elif echo:
+    elif fst[F_KNEXT] < (j + 1) * h:
         slow = not echo_step(M, S, C, lane, k, ja, jb)
     else:
         fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
