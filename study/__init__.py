@@ -5,7 +5,7 @@ The pipeline, one module per stage::
 
     model_spec  (models/*.toml -> Model)
     plant       (CasADi symbolic hybrid closed loop)
-    discretise  (exact per-mode maps)      linear (python-control)
+    discretise  (exact per-mode maps)      linear (python-control), routh (its compiled pole check)
     scenario    (what is simulated: variant, backlash reading, horizon, r0)
     kernel      (numba, named pieces)      accumulator (SPEC metrics, every engine)
     engine      (exact, casadi by name)    casadi_engine (cross-check)

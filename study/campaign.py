@@ -131,7 +131,7 @@ def parse_seeds(text: str) -> list[int]:
 
 # what computes a run: model file -> plant -> maps -> kernel -> metrics -> objective -> optimiser -> row
 NUMERICAL_MODULES = ("model_spec", "scenario", "plant", "discretise", "kernel", "accumulator", "engine", "linear",
-                     "metrics", "simulation", "objective", "ga", "optimizers", "campaign")
+                     "routh", "metrics", "simulation", "objective", "ga", "optimizers", "campaign")
 
 
 def code_version() -> str:

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from scipy.linalg import lapack
 
+from . import routh
 from .plant import controller_rows, mode_matrices, param_vector
 
 if TYPE_CHECKING:  # python-control takes 1.5 s to import: only the functions that build its systems load it
@@ -181,6 +182,24 @@ def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> 
         rest = _max_real_eigenvalue(_assemble(parts, Ca, None))
         return np.maximum(rest, _pade_max_real(plant.Td, pade_order))
     return _max_real_eigenvalue(_assemble(parts, Ca, Cb))
+
+
+def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
+    """SPEC's linear test for many gain sets (n, 4) at once: are all contact-loop poles in the open left
+    half-plane? The same verdicts as ``max_real_poles(...) < 0``, from the Routh-Hurwitz test with a margin
+    (:mod:`study.routh`); the eigenvalues settle the gain sets within that margin of the boundary.
+    As in :func:`max_real_poles`, ``pi``'s undriven delay block is tested apart: its poles are Pade's.
+    """
+    Ca, Cb = _gain_rows(plant, variant, gains)
+    parts = _loop_parts(plant, variant, pade_order)
+    undriven = not Cb.any()
+    A = _assemble(parts, Ca, None if undriven else Cb)
+    verdict = routh.verdicts(A, routh.SIGMA_REL)
+    stable = verdict == routh.STABLE
+    near = np.flatnonzero(verdict == routh.UNDECIDED)
+    if near.size:
+        stable[near] = _max_real_eigenvalue(A[near]) < 0.0
+    return stable & (_pade_max_real(plant.Td, pade_order) < 0.0) if undriven else stable
 
 
 def _max_real_eigenvalue(A: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 from .accumulator import CHATTER, DIVERGED, I_TDIV
 from .engine import get_engine
 from .errors import StudyError
-from .linear import max_real_poles
+from .linear import stable_mask
 from .metrics import from_accumulator, load_metrics
 from .model_spec import Model, load_model
 from .plant import GAIN_NAMES, STATE_NAMES
@@ -78,7 +78,7 @@ def _resolve(model, scenario, **settings) -> tuple[Model, Scenario]:
 
 def linear_stable(model: Model, variant: str, G: np.ndarray) -> np.ndarray:
     """SPEC's linear test: the contact loop's poles (delay by Pade) in the open left half-plane, per gain set."""
-    return max_real_poles(model.plant, variant, G) < 0.0
+    return stable_mask(model.plant, variant, G)
 
 
 def finalise(acc, flags: int, n_switches: int, scenario: Scenario, stable_lin: bool) -> dict:

@@ -101,3 +101,70 @@ def test_pade_closed_form_is_python_controls(order):
     a, b = linear.pade_coefficients(order)
     np.testing.assert_allclose(a, np.asarray(num) / den[0], rtol=1e-14, atol=0)
     np.testing.assert_allclose(b, np.asarray(den) / den[0], rtol=1e-14, atol=0)
+
+
+def _boundary_gains(model, variant, rng, n_rays):
+    """Gain sets within 1e-14 to 1e-2 (relative) of the stability boundary, on rays from zero (bisection)."""
+    out = []
+    while len(out) < n_rays:
+        d = np.array(PAPER_GAINS) * rng.uniform(0.0, 3.0, 4)
+        lo, hi = 0.0, 1.0
+        while linear.max_real_poles(model.plant, variant, hi * d[None])[0] < 0 and hi < 1e4:
+            hi *= 2
+        if hi >= 1e4 or linear.max_real_poles(model.plant, variant, 1e-6 * d[None])[0] >= 0:
+            continue
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if linear.max_real_poles(model.plant, variant, mid * d[None])[0] < 0 else (lo, mid)
+        rel = np.logspace(-14, -2, 13)
+        out.append(lo * (1.0 + np.concatenate([-rel, rel, [0.0]]))[:, None] * d[None, :])
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize("variant", ["pi", "parallel", "feedback", "series"])
+def test_routh_verdicts_are_the_eigenvalues_verdicts(model, variant):
+    """The GA's pole check (Routh-Hurwitz with a margin, eigenvalues within it) gives max real part < 0,
+    on gain sets over the whole range and on sets straddling the boundary within 1e-14 of it."""
+    rng = np.random.default_rng(11)
+    G = np.array(PAPER_GAINS) * rng.uniform(0.0, 3.0, size=(3000, 4))
+    if variant != "series":  # series is unstable down to zero gains: no boundary on these rays
+        G = np.concatenate([G, _boundary_gains(model, variant, rng, 20)])
+    expected = linear.max_real_poles(model.plant, variant, G) < 0
+    assert 0.0 < expected.mean() < 1.0
+    assert np.array_equal(linear.stable_mask(model.plant, variant, G), expected)
+
+
+def test_routh_margin_decides_all_but_the_boundary(model):
+    """Away from the boundary the Routh test decides alone; at it, it leaves the verdict to the eigenvalues."""
+    from study import routh
+
+    rng = np.random.default_rng(12)
+    G = np.array(PAPER_GAINS) * rng.uniform(0.0, 3.0, size=(2000, 4))
+    A = linear.loop_matrices(model.plant, "parallel", G)
+    mr = np.linalg.eigvals(A).real.max(axis=1)
+    v = routh.verdicts(A, routh.SIGMA_REL)
+    assert np.all(v[mr < -0.1] == routh.STABLE) and np.all(v[mr > 0.1] == routh.UNSTABLE)
+    Gb = _boundary_gains(model, "parallel", rng, 3)
+    Ab = linear.loop_matrices(model.plant, "parallel", Gb)
+    mrb = np.linalg.eigvals(Ab).real.max(axis=1)
+    vb = routh.verdicts(Ab, routh.SIGMA_REL)
+    assert np.all(vb[np.abs(mrb) < 1e-6] == routh.UNDECIDED)
+    bad = np.full_like(A[:1], np.nan)
+    assert routh.verdicts(bad, routh.SIGMA_REL)[0] == routh.UNDECIDED
+
+
+def test_routh_table_of_known_polynomials():
+    from study import routh
+
+    def hurwitz(roots):
+        a = np.real(np.poly(roots))[::-1].copy()  # ascending, monic
+        w = np.empty(len(a) // 2 + 2)
+        return routh.hurwitz(a, w, w.copy())
+
+    assert hurwitz([-1.0, -2.0, -3.0 + 4j, -3.0 - 4j, -100.0])
+    assert not hurwitz([-1.0, 0.5, -2.0])
+    assert not hurwitz([-1.0, 0.01 + 3j, 0.01 - 3j])
+    assert not hurwitz([-1.0, 3j, -3j])  # on the axis: not in the open half-plane
+    H = np.triu(np.random.default_rng(1).normal(size=(6, 6)), -1)
+    P = np.empty((7, 7))
+    assert np.allclose(routh.charpoly(H, 0.5, P)[::-1], np.poly(H + 0.5 * np.eye(6)), rtol=1e-10, atol=1e-10)

@@ -1,0 +1,124 @@
+"""The Routh-Hurwitz test of many small state matrices at once, compiled: the GA's pole check.
+
+SPEC's linear test asks whether every pole of the contact loop (delay by
+Pade) lies in the open left half-plane. Only that verdict is needed before a
+simulation, not the poles: the characteristic polynomial of the loop matrix
+(Householder reduction to Hessenberg form, then La Budde's recurrence) and
+the Routh table of its coefficients give it in about a fifth of the time of
+LAPACK's eigenvalues (``dgeev``, 12 us for a 10 x 10 matrix).
+
+Rounding can move a verdict only where the largest real part is within the
+rounding of zero. The test is therefore made with a margin: ``A + sigma I``
+Hurwitz means every pole has a real part below ``-sigma`` (stable for sure),
+``A - sigma I`` not Hurwitz means a pole at or right of ``+sigma`` (unstable
+for sure), with ``sigma = SIGMA_REL * ||A||_F``. A matrix between the two is
+left undecided, and :func:`study.linear.stable_mask` gives it to the
+eigenvalues, so that the verdicts are those of ``max real part < 0``.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+SIGMA_REL = 1e-10  # the margin, relative to the Frobenius norm of the matrix (about 1.7e-3 rad/s for the paper's loop)
+STABLE, UNDECIDED, UNSTABLE = -1, 0, 1
+
+jit = nb.njit(cache=True, nogil=True)
+
+
+@jit
+def hessenberg(A, H, v):
+    """``H``: an upper Hessenberg matrix similar to ``A`` (Householder reflections); ``v``: work (n,)."""
+    n = A.shape[0]
+    H[:, :] = A
+    for k in range(n - 2):
+        norm2 = 0.0
+        for i in range(k + 1, n):
+            norm2 += H[i, k] * H[i, k]
+        if norm2 == 0.0:
+            continue
+        alpha = -np.sqrt(norm2) if H[k + 1, k] > 0.0 else np.sqrt(norm2)
+        for i in range(k + 1, n):
+            v[i] = H[i, k]
+        v[k + 1] -= alpha
+        beta = 2.0 / (norm2 - 2.0 * alpha * H[k + 1, k] + alpha * alpha)  # 2 / |v|^2
+        for j in range(k, n):  # H <- (I - beta v v^T) H
+            s = 0.0
+            for i in range(k + 1, n):
+                s += v[i] * H[i, j]
+            s *= beta
+            for i in range(k + 1, n):
+                H[i, j] -= s * v[i]
+        for i in range(n):  # H <- H (I - beta v v^T)
+            s = 0.0
+            for j in range(k + 1, n):
+                s += H[i, j] * v[j]
+            s *= beta
+            for j in range(k + 1, n):
+                H[i, j] -= s * v[j]
+        for i in range(k + 2, n):
+            H[i, k] = 0.0
+
+
+@jit
+def charpoly(H, shift, P):
+    """The coefficients (ascending powers) of ``det(z I - H - shift I)`` for an upper Hessenberg ``H``, by
+    La Budde's recurrence over its leading principal submatrices; ``P`` (n + 1, n + 1): work, row i the
+    polynomial of the leading i x i block."""
+    n = H.shape[0]
+    P[:, :] = 0.0
+    P[0, 0] = 1.0
+    for i in range(1, n + 1):
+        d = H[i - 1, i - 1] + shift
+        for k in range(i):
+            P[i, k + 1] += P[i - 1, k]
+            P[i, k] -= d * P[i - 1, k]
+        sub = 1.0  # the product of the subdiagonal entries below the column
+        for m in range(1, i):
+            sub *= H[i - m, i - m - 1]
+            c = H[i - m - 1, i - 1] * sub
+            for k in range(i - m):
+                P[i, k] -= c * P[i - m - 1, k]
+    return P[n]
+
+
+@jit
+def hurwitz(a, r0, r1):
+    """Are all roots of the monic polynomial ``a`` (ascending powers, ``a[n] = 1``) in the open left
+    half-plane? Routh's table: its first column must be positive. ``r0``, ``r1``: work (n // 2 + 2,)."""
+    n = len(a) - 1
+    r0[:] = 0.0
+    r1[:] = 0.0
+    for j in range(n // 2 + 1):
+        r0[j] = a[n - 2 * j]
+    for j in range((n + 1) // 2):
+        r1[j] = a[n - 1 - 2 * j]
+    for _ in range(n):
+        if not r1[0] > 0.0:  # a zero, negative or NaN pivot
+            return False
+        q = r0[0] / r1[0]
+        for j in range(len(r0) - 1):  # the next row, into r0, then the two rows swap
+            r0[j] = r0[j + 1] - q * r1[j + 1]
+        r0[len(r0) - 1] = 0.0
+        r0, r1 = r1, r0
+    return True
+
+
+@jit
+def verdicts(A, sigma_rel):
+    """:data:`STABLE`, :data:`UNSTABLE` or :data:`UNDECIDED` for each matrix of the stack ``A`` (m, n, n)."""
+    m, n = A.shape[0], A.shape[1]
+    out = np.zeros(m, np.int64)
+    H, v, P = np.empty((n, n)), np.empty(n), np.empty((n + 1, n + 1))
+    r0, r1 = np.empty(n // 2 + 2), np.empty(n // 2 + 2)
+    for q in range(m):
+        if not np.all(np.isfinite(A[q])):
+            continue  # undecided: the eigenvalues say what they say
+        hessenberg(A[q], H, v)
+        sigma = sigma_rel * np.sqrt(np.sum(H * H))
+        if hurwitz(charpoly(H, sigma, P), r0, r1):
+            out[q] = STABLE
+        elif not hurwitz(charpoly(H, -sigma, P), r0, r1):
+            out[q] = UNSTABLE
+    return out
