@@ -13,6 +13,7 @@ import math
 from functools import lru_cache
 from typing import TYPE_CHECKING, NamedTuple
 
+import numba as nb
 import numpy as np
 from scipy.linalg import lapack
 
@@ -23,17 +24,18 @@ if TYPE_CHECKING:  # python-control takes 1.5 s to import: only the functions th
     import control as ct
 
 PADE_ORDER = 5
-_KEEP = [0, 1, 2, 4, 5]  # wm, wl, theta_d, xi, q (theta_b is constant in contact)
+KEEP = np.array([0, 1, 2, 4, 5])  # wm, wl, theta_d, xi, q (theta_b is constant in contact)
+KEEP.setflags(write=False)
 
 
 def _contact(plant, variant, gains):
     p = param_vector(plant, 0.0)
     mm = mode_matrices("none", variant, p)[1]
     Ca, Da, Cb, Db = controller_rows("none", variant, p, np.asarray(gains, float)[None, :])
-    A = mm.A[np.ix_(_KEEP, _KEEP)]
-    B = mm.B[_KEEP]
-    e = mm.e[_KEEP]
-    return A, B, e, Ca[0][_KEEP], Da[0], Cb[0][_KEEP], Db[0], mm
+    A = mm.A[np.ix_(KEEP, KEEP)]
+    B = mm.B[KEEP]
+    e = mm.e[KEEP]
+    return A, B, e, Ca[0][KEEP], Da[0], Cb[0][KEEP], Db[0], mm
 
 
 def pade_coefficients(order: int) -> tuple[np.ndarray, np.ndarray]:
@@ -110,30 +112,42 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
 
 
 def _gain_rows(plant, variant: str, gains):
-    """The rows of ``a`` and ``b`` of gain sets ``gains`` on the contact loop's states (``_KEEP``)."""
+    """The rows of ``a`` and ``b`` of gain sets ``gains`` on every state (:func:`study.plant.controller_rows`)."""
     G = np.atleast_2d(np.asarray(gains, dtype=float))
     Ca, _Da, Cb, _Db = controller_rows("none", variant, _loop_parts(plant, variant, PADE_ORDER).p, G)
-    return Ca[:, _KEEP], Cb[:, _KEEP]
+    return Ca, Cb
 
 
 def _assemble(parts: _LoopParts, Ca: np.ndarray, Cb: np.ndarray | None) -> np.ndarray:
-    """The loop matrices of rows ``Ca``, ``Cb`` (m, n): the plant, then the delays of ``a`` and of ``b``
-    (without ``b``'s when ``Cb`` is None: the loop without that undriven block)."""
+    """The loop matrices of rows ``Ca``, ``Cb`` (m, 6): the plant (``KEEP``), then the delays of ``a`` and of
+    ``b`` (without ``b``'s when ``Cb`` is None: the loop without that undriven block)."""
     n, npd = parts.A.shape[0], parts.Ap.shape[0]
-    fixed = parts.fixed if Cb is not None else parts.fixed[:n + npd, :n + npd]
-    Acl = np.repeat(fixed[None], Ca.shape[0], axis=0)
-    drive = parts.B[None, :, 0, None] * Ca[:, None, :]
-    if Cb is not None:
-        drive = drive + parts.B[None, :, 1, None] * Cb[:, None, :]
-        Acl[:, n + npd:, :n] = parts.Bp[None, :, None] * Cb[:, None, :]
-    Acl[:, :n, :n] += parts.Dp * drive
-    Acl[:, n:n + npd, :n] = parts.Bp[None, :, None] * Ca[:, None, :]
-    return Acl
+    size = n + 2 * npd if Cb is not None else n + npd
+    out = np.empty((Ca.shape[0], size, size))
+    _assemble_into(parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Ca if Cb is None else Cb, Cb is not None, out)
+    return out
 
 
+@nb.njit(cache=True, nogil=True)
+def _assemble_into(fixed, B, Bp, Dp, keep, Ca, Cb, with_b, out):
+    """``out[q]``: the gain-free entries ``fixed``, then the drive of the plant's states through the delays'
+    direct terms ``Dp B (a, b)`` and the delays' inputs ``Bp a``, ``Bp b`` (rows ``Ca[q]``, ``Cb[q]`` on ``keep``)."""
+    n, npd, size = B.shape[0], Bp.shape[0], out.shape[1]
+    for q in range(out.shape[0]):
+        A = out[q]
+        A[:, :] = fixed[:size, :size]
+        for j in range(n):
+            ca, cb = Ca[q, keep[j]], Cb[q, keep[j]]
+            for i in range(n):
+                drive = B[i, 0] * ca + B[i, 1] * cb if with_b else B[i, 0] * ca
+                A[i, j] += Dp * drive
+            for i in range(npd):
+                A[n + i, j] = Bp[i] * ca
+                if with_b:
+                    A[n + npd + i, j] = Bp[i] * cb
 class _LoopParts(NamedTuple):
     """What the loop matrices take from the plant alone: the parameters, the contact mode's ``A`` and ``B``
-    (``_KEEP``), the delay's realisation (``Ap``, ``Bp`` column, ``Dp``) and the gain-free entries (``fixed``)."""
+    (``KEEP``), the delay's realisation (``Ap``, ``Bp`` column, ``Dp``) and the gain-free entries (``fixed``)."""
 
     p: np.ndarray
     A: np.ndarray
@@ -148,7 +162,7 @@ class _LoopParts(NamedTuple):
 def _loop_parts(plant, variant: str, pade_order: int) -> _LoopParts:
     p = param_vector(plant, 0.0)
     mm = mode_matrices("none", variant, p)[1]
-    A, B = mm.A[np.ix_(_KEEP, _KEEP)], mm.B[_KEEP]
+    A, B = mm.A[np.ix_(KEEP, KEEP)], mm.B[KEEP]
     Ap, Bp, Cp, Dp = _pade_ss(plant.Td, pade_order)
     n, npd = A.shape[0], Ap.shape[0]
     fixed = np.zeros((n + 2 * npd, n + 2 * npd))
@@ -178,7 +192,7 @@ def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> 
     """
     Ca, Cb = _gain_rows(plant, variant, gains)
     parts = _loop_parts(plant, variant, pade_order)
-    if not Cb.any():
+    if not Cb[:, KEEP].any():
         rest = _max_real_eigenvalue(_assemble(parts, Ca, None))
         return np.maximum(rest, _pade_max_real(plant.Td, pade_order))
     return _max_real_eigenvalue(_assemble(parts, Ca, Cb))
@@ -192,7 +206,7 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     """
     Ca, Cb = _gain_rows(plant, variant, gains)
     parts = _loop_parts(plant, variant, pade_order)
-    undriven = not Cb.any()
+    undriven = not Cb[:, KEEP].any()
     A = _assemble(parts, Ca, None if undriven else Cb)
     verdict = routh.verdicts(A, routh.SIGMA_REL)
     stable = verdict == routh.STABLE
