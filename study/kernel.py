@@ -1318,6 +1318,7 @@ class Block(NamedTuple):
     F: np.ndarray  # (N_LROWS * W_BLOCK,)
     acc_pad: np.ndarray  # (W_BLOCK, N_ACC)
     reg: np.ndarray  # ((m + 3) * REG_COLS * W_BLOCK,) the lanes' registers, lane innermost (reg_at)
+    pend: np.ndarray  # (N_PD * PEND_COLS,) a lane alone: its pending metric pieces (pend_piece)
 
 
 @jit_alloc
@@ -1332,7 +1333,8 @@ def new_block(m, cap, kmax):
         np.zeros((W, 2 * NC)),
         np.zeros((W, NX)), np.zeros((W, nbp)), np.zeros((W, nbp + 1, 2 * NC)), np.zeros((W, kmax + 1, NX)),
     )
-    return Block(lanes, np.zeros(N_LROWS * W), np.zeros((W, N_ACC)), np.zeros((m + 3) * REG_COLS * W))
+    return Block(lanes, np.zeros(N_LROWS * W), np.zeros((W, N_ACC)), np.zeros((m + 3) * REG_COLS * W),
+                 np.zeros(N_PD * PEND_COLS))
 
 
 @jit_step
@@ -1606,11 +1608,11 @@ def lanes_metric(F, t1, r0, lanes):
     (:func:`study.accumulator.quiet_terms`) and moves the extremes, as
     :func:`study.accumulator.add_quiet` does, and its end becomes the next
     piece's start; any other is flagged (L_SPLIT) for :func:`lane_split`.
+    A lane alone defers its pieces instead (:func:`pend_piece`).
     """
     W = len(lanes)
     band = BAND * r0
     for l in range(W):
-        q = F[L_Q * W + l] != 0.0
         t0 = F[(L_FST + F_TPREV) * W + l]
         y0 = F[(L_FST + F_YPREV) * W + l]
         dy0 = F[(L_FST + F_DYPREV) * W + l]
@@ -1618,30 +1620,99 @@ def lanes_metric(F, t1, r0, lanes):
         y1 = F[(L_XN + 1) * W + l]
         wl1 = F[L_WL1 * W + l]
         wl2 = F[L_WL2 * W + l]
-        H = t1 - t0
-        m0 = H * dy0
-        m1 = H * wl1
-        p0, p1 = bump(y0, y1, m0, m1, H * H * ddy0, H * H * wl2)
-        pq = q & is_quiet(y0, y1, m0, m1, r0)
-        terms = quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0)
+        quiet, terms = piece_terms(t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0)
+        add_piece(F, W, l, F[L_Q * W + l] != 0.0, quiet, terms, t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0, band)
+
+
+@jit_step
+def piece_terms(t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0):
+    """The metric piece of ``wl`` from ``(t0, y0, dy0, ddy0)`` to ``(t1, y1, wl1, wl2)`` (times, values, slopes,
+    curvatures): is it quiet (:func:`study.accumulator.is_quiet`), and its integrals if so (``quiet_terms``)."""
+    H = t1 - t0
+    m0 = H * dy0
+    m1 = H * wl1
+    p0, p1 = bump(y0, y1, m0, m1, H * H * ddy0, H * H * wl2)
+    return is_quiet(y0, y1, m0, m1, r0), quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0)
+
+
+@jit_step
+def add_piece(F, W, l, q, quiet, terms, t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0, band):
+    """Lane l's metric piece of a step quiet (``q``) or not, tested and integrated by :func:`piece_terms`, into
+    its rows: the integrals and extremes of a quiet piece, L_SPLIT for one to split, the next piece's start.
+    Written without branches, so that a block's lanes run it as SIMD vectors."""
+    pq = q & quiet
+    for j in range(4):
+        v = F[(L_SUM + j) * W + l]
+        F[(L_SUM + j) * W + l] = v + terms[j] if pq else v
+    up = pq & (y1 > F[L_EXT * W + l])
+    down = pq & (y1 < F[(L_EXT + 2) * W + l])
+    out = pq & (abs(r0 - y1) > band)
+    F[L_EXT * W + l] = y1 if up else F[L_EXT * W + l]
+    F[(L_EXT + 1) * W + l] = t1 if up else F[(L_EXT + 1) * W + l]
+    F[(L_EXT + 2) * W + l] = y1 if down else F[(L_EXT + 2) * W + l]
+    F[(L_EXT + 3) * W + l] = t1 if down else F[(L_EXT + 3) * W + l]
+    F[(L_EXT + 4) * W + l] = t1 if out else F[(L_EXT + 4) * W + l]
+    split = q & (not pq) & (t1 - t0 > 0.0)
+    F[L_SPLIT * W + l] = 1.0 if split else 0.0
+    moves = q & (not split)  # a piece to split keeps its start for lane_split
+    F[(L_FST + F_TPREV) * W + l] = t1 if moves else t0
+    F[(L_FST + F_YPREV) * W + l] = y1 if moves else y0
+    F[(L_FST + F_DYPREV) * W + l] = wl1 if moves else dy0
+    F[(L_FST + F_DDYPREV) * W + l] = wl2 if moves else ddy0
+
+
+# A lane alone (W = 1) defers the metric pieces of its quiet steps, up to N_PEND of them, and then runs their
+# tests and integrals as SIMD vectors with the pieces as lanes (about a third of a lone lane's quiet step was
+# its metric, in scalar code). They are then added in order, as at each step: the same bits. Rows of
+# Block.pend, N_PEND + 1 columns each: the pieces' ends (column 0: the first one's start), then what
+# piece_terms gives each piece (columns 0 .. N_PEND - 1).
+N_PEND = 8
+PEND_COLS = N_PEND + 1
+(PD_T, PD_Y, PD_DY, PD_DDY, PD_QUIET, PD_TERMS, N_PD) = _layout(1, 1, 1, 1, 1, 4)
+
+
+@jit_step
+def pend_piece(F, P, n, t1):
+    """Defer the metric piece of a lone lane's quiet step ending at ``t1`` as the ``n``-th pending; returns n + 1."""
+    if n == 0:
+        for r in range(4):
+            P[(PD_T + r) * PEND_COLS] = F[L_FST + F_TPREV + r]
+    c = n + 1
+    P[PD_T * PEND_COLS + c] = t1
+    P[PD_Y * PEND_COLS + c] = F[L_XN + 1]
+    P[PD_DY * PEND_COLS + c] = F[L_WL1]
+    P[PD_DDY * PEND_COLS + c] = F[L_WL2]
+    return n + 1
+
+
+@jit_step
+def _pending_end(P, c):
+    """Column c of the pending pieces: a time, and wl's value, slope and curvature there."""
+    return P[PD_T * PEND_COLS + c], P[PD_Y * PEND_COLS + c], P[PD_DY * PEND_COLS + c], P[PD_DDY * PEND_COLS + c]
+
+
+@jit_step
+def flush_pieces(F, P, n, acc, fst, r0):
+    """The ``n`` pending pieces of a lone lane (:func:`pend_piece`) into its rows and ``acc``, in order, as
+    :func:`lanes_metric` and :func:`lane_split` would have added them at their steps; returns 0."""
+    band = BAND * r0
+    for p in range(N_PEND):  # every column, pending or not: SIMD vectors (the rest is never used)
+        t0, y0, dy0, ddy0 = _pending_end(P, p)
+        t1, y1, wl1, wl2 = _pending_end(P, p + 1)
+        quiet, terms = piece_terms(t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0)
+        P[PD_QUIET * PEND_COLS + p] = 1.0 if quiet else 0.0
         for j in range(4):
-            v = F[(L_SUM + j) * W + l]
-            F[(L_SUM + j) * W + l] = v + terms[j] if pq else v
-        up = pq & (y1 > F[L_EXT * W + l])
-        down = pq & (y1 < F[(L_EXT + 2) * W + l])
-        out = pq & (abs(r0 - y1) > band)
-        F[L_EXT * W + l] = y1 if up else F[L_EXT * W + l]
-        F[(L_EXT + 1) * W + l] = t1 if up else F[(L_EXT + 1) * W + l]
-        F[(L_EXT + 2) * W + l] = y1 if down else F[(L_EXT + 2) * W + l]
-        F[(L_EXT + 3) * W + l] = t1 if down else F[(L_EXT + 3) * W + l]
-        F[(L_EXT + 4) * W + l] = t1 if out else F[(L_EXT + 4) * W + l]
-        split = q & (not pq) & (H > 0.0)
-        F[L_SPLIT * W + l] = 1.0 if split else 0.0
-        moves = q & (not split)  # a piece to split keeps its start for lane_split
-        F[(L_FST + F_TPREV) * W + l] = t1 if moves else t0
-        F[(L_FST + F_YPREV) * W + l] = y1 if moves else y0
-        F[(L_FST + F_DYPREV) * W + l] = wl1 if moves else dy0
-        F[(L_FST + F_DDYPREV) * W + l] = wl2 if moves else ddy0
+            P[(PD_TERMS + j) * PEND_COLS + p] = terms[j]
+    for p in range(n):
+        t0, y0, dy0, ddy0 = _pending_end(P, p)
+        t1, y1, wl1, wl2 = _pending_end(P, p + 1)
+        terms = (P[PD_TERMS * PEND_COLS + p], P[(PD_TERMS + 1) * PEND_COLS + p], P[(PD_TERMS + 2) * PEND_COLS + p],
+                 P[(PD_TERMS + 3) * PEND_COLS + p])
+        add_piece(F, 1, 0, True, P[PD_QUIET * PEND_COLS + p] != 0.0, terms, t0, y0, dy0, ddy0, t1, y1, wl1, wl2,
+                  r0, band)
+        if F[L_SPLIT] != 0.0:
+            lane_split(F, 1, 0, acc, fst, t1, y1, wl1, wl2, r0)
+    return 0
 
 
 @jit_step
@@ -1720,13 +1791,10 @@ def lane_start(M, S, C, lane, F, reg, W, l, acc, rec, idle):
 
 
 @jit
-def lane_split(F, W, l, acc, fst, t1, r0):
-    """Lane l's metric piece ``[t_prev, t1]`` that is not quiet (:func:`study.accumulator.add_split`); its end
-    becomes the next piece's start."""
+def lane_split(F, W, l, acc, fst, t1, y1, wl1, wl2, r0):
+    """Lane l's metric piece ``[t_prev, t1]`` that is not quiet (:func:`study.accumulator.add_split`), ending at
+    ``wl = y1`` with slope ``wl1`` and curvature ``wl2``; its end becomes the next piece's start."""
     lane_fold(F, W, l, acc, fst)
-    y1 = F[(L_XN + 1) * W + l]
-    wl1 = F[L_WL1 * W + l]
-    wl2 = F[L_WL2 * W + l]
     H = t1 - fst[F_TPREV]
     m0 = H * fst[F_DYPREV]
     m1 = H * wl1
@@ -1772,6 +1840,7 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
                    _lane_acc(acc, B.acc_pad, i0, l, n_live), rec, l >= n_live)
     lanes_commit(F, lanes)
     # (np.int64: a literal 1 or 0 would type the calls below, and every piece they reach, apart, compiling each twice)
+    npend = 0  # a lane alone: its metric pieces deferred (pend_piece)
     ja, w = R, np.int64(1)  # ring entries of the delayed interval's start and of the new grid point; R stays zero (t < 0)
     for k in range(S.n_steps):
         ja_k, jb = delayed_interval(k, m, ja, R)
@@ -1786,6 +1855,10 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
         lanes_push(F, reg, w, has_b, lanes)
         for l in range(W):
             if F[L_Q * W + l] != 0.0:
+                if W == 1:
+                    npend = pend_piece(F, B.pend, npend, t1)
+                    if npend == N_PEND:
+                        npend = flush_pieces(F, B.pend, npend, acc[i0], L.fst[0], r0)
                 if keep:
                     x = L.x[l]
                     for q in range(NX):
@@ -1794,14 +1867,20 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
                             reg[reg_at(w, 0, RV, W) + l], reg[reg_at(w, 1, RV, W) + l], reg[reg_at(w, 1, RFR, W) + l],
                             reg[reg_at(jr, 1, RV, W) + l] if jn >= 0 else 0.0, S.Tc, h)
             elif F[L_LIVE * W + l] != 0.0:
+                if W == 1 and npend > 0:  # the full step folds the metric rows: the pending pieces first
+                    npend = flush_pieces(F, B.pend, npend, acc[i0], L.fst[0], r0)
                 lane_full_step(M, S, Rw, i0 + l, lane_view(L, l), F, reg, Wr, l, acc[i0 + l], rec, k, ja_k, jb, jr, w)
-        lanes_metric(F, t1, r0, lanes)
-        for l in range(W):
-            if F[L_SPLIT * W + l] != 0.0:  # a piece to split at its levels (about 120 steps of 5000 with backlash)
-                lane_split(F, Wr, l, _lane_acc(acc, B.acc_pad, i0, l, n_live), L.fst[l], t1, r0)
+        if W > 1:
+            lanes_metric(F, t1, r0, lanes)
+            for l in range(W):
+                if F[L_SPLIT * W + l] != 0.0:  # a piece to split at its levels (about 120 steps of 5000 with backlash)
+                    lane_split(F, Wr, l, _lane_acc(acc, B.acc_pad, i0, l, n_live), L.fst[l], t1,
+                               F[(L_XN + 1) * W + l], F[L_WL1 * W + l], F[L_WL2 * W + l], r0)
         lanes_commit(F, lanes)
         w = w + 1 if w + 1 < R else 0
         ja = jb if k >= m else ja_k
+    if W == 1 and npend > 0:
+        npend = flush_pieces(F, B.pend, npend, acc[i0], L.fst[0], r0)
     for l in range(n_live):
         ist = L.ist[l]
         lane_fold(F, W, l, acc[i0 + l], L.fst[l])
