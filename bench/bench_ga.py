@@ -48,23 +48,28 @@ class TimedObjective(CachedObjective):
 
 
 def ga_runs(model, sc, settings, engine):
-    """Median over seeds 0-2 of (wall, time in evaluation, simulations) and the best J of seed 0."""
+    """Over seeds 0-2, the medians of (wall, time in evaluation, simulations) and of each seed's best wall of two
+    runs (this shared host adds its load to a run, never takes from it), and the best J of seed 0."""
     run_ga(TimedObjective(model, sc, engine=engine), GASettings.from_model(model, population=4, generations=1), 0)
-    runs = []
+    runs, best = [], []
     for seed in (0, 1, 2):
-        f = TimedObjective(model, sc, engine=engine)
-        res = run_ga(f, settings, seed)
+        walls = []
+        for _ in range(2):
+            f = TimedObjective(model, sc, engine=engine)
+            res = run_ga(f, settings, seed)
+            walls.append(res.wall_s)
         runs.append((res.wall_s, f.t_eval, res.n_simulations, res.objective))
+        best.append(min(walls))
     med = [sorted(r[i] for r in runs)[1] for i in range(3)]
-    return (*med, runs[0][3])
+    return (*med, sorted(best)[1], runs[0][3])
 
 
 def main():
     model = study.load_model()
     settings = GASettings.from_model(model)
     sc = study.Scenario.from_model(model, variant="pi")
-    wall, t_eval, n_sim, j0 = ga_runs(model, sc, settings, "exact")
-    wall_v1, t_eval_v1, n_sim_v1, j0_v1 = ga_runs(model, sc, settings, V1Engine)
+    wall, t_eval, n_sim, best, j0 = ga_runs(model, sc, settings, "exact")
+    wall_v1, t_eval_v1, n_sim_v1, best_v1, j0_v1 = ga_runs(model, sc, settings, V1Engine)
     overhead = (wall - t_eval) / t_eval
 
     seeds = int(os.environ.get("BENCH_CAMPAIGN_SEEDS", "50"))
@@ -77,7 +82,9 @@ def main():
         shutil.rmtree(out, ignore_errors=True)
     rows = [
         ("GA run (Table 2, haupt), wall", wall, n_sim),
+        ("GA run (Table 2, haupt), best wall of two", best, n_sim),
         ("GA run on the kernel before issue 8, wall", wall_v1, n_sim_v1),
+        ("GA run on the kernel before issue 8, best wall of two", best_v1, n_sim_v1),
         ("  of which batched evaluation", t_eval, n_sim),
         ("  per simulation inside the GA", t_eval / n_sim, 1),
         ("  GA overhead / evaluation", overhead, None),
@@ -89,7 +96,9 @@ def main():
     print("| GA and campaign | value | simulations |")
     print("|---|---|---|")
     print(f"| one Table-2 GA run (median of 3 seeds) | {wall:.2f} s | {n_sim} |")
-    print(f"| the same on the kernel before issue 8 | {wall_v1:.2f} s ({wall_v1 / wall:.2f}x today's) | {n_sim_v1} |")
+    print(f"| the same, each seed's best of two runs | {best:.2f} s | {n_sim} |")
+    print(f"| the same on the kernel before issue 8 | {wall_v1:.2f} s ({wall_v1 / wall:.2f}x today's); best of two "
+          f"{best_v1:.2f} s ({best_v1 / best:.2f}x) | {n_sim_v1} |")
     print(f"| best J of seed 0, today / before | {j0:.6g} / {j0_v1:.6g} | |")
     print(f"| time in batched evaluation | {t_eval:.2f} s | {n_sim} |")
     print(f"| per simulation inside the GA | {t_eval / n_sim * 1e3:.3f} ms | |")

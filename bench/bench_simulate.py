@@ -45,6 +45,10 @@ SUSTAINED_FLOPS = 10e9  # a sustained SIMD rate of one core (the flop limit's co
 
 
 def timeit(fn, repeat=7, number=1):
+    """The median and the best time of ``repeat`` runs of ``number`` calls, per call, and the last result.
+
+    This shared host adds its load to a run, never takes from it: the best is the code's own time, the median
+    what a user sees in a spell of the host."""
     ts = []
     out = None
     for _ in range(repeat):
@@ -52,7 +56,7 @@ def timeit(fn, repeat=7, number=1):
         for _ in range(number):
             out = fn()
         ts.append((time.perf_counter() - t0) / number)
-    return float(np.median(ts)), out
+    return float(np.median(ts)), float(np.min(ts)), out
 
 
 def peak_rss_mb(args) -> float:
@@ -89,7 +93,7 @@ def main():
 
     params = model.plant.as_dict()
     print("oracle (scipy DOP853, method of steps, exact events) ...", flush=True)
-    t_or, ref = timeit(lambda: simulate_oracle(params, VARIANT, tuple(gains), BM, alpha, HORIZON), repeat=1)
+    t_or, _, ref = timeit(lambda: simulate_oracle(params, VARIANT, tuple(gains), BM, alpha, HORIZON), repeat=1)
     itae_ref = ref.metrics["itae"]
     pop_ref = np.array([simulate_oracle(params, VARIANT, tuple(g), BM, alpha, HORIZON).metrics["itae"] or np.nan
                         for g in G40[:8]])
@@ -100,35 +104,37 @@ def main():
     print("exact engine and the kernel before issue 8 ...", flush=True)
     study.simulate(model, scenario=sc)  # compile / load the caches
     evaluate_v1(model, VARIANT, G40[:2], BM, alpha, HORIZON)
-    t_v1, (a1, _, n1) = timeit(lambda: evaluate_v1(model, VARIANT, gains[None, :], BM, alpha, HORIZON), repeat=15)
-    t_v1_40, (a40, _, _) = timeit(lambda: evaluate_v1(model, VARIANT, G40, BM, alpha, HORIZON), repeat=7)
-    t_v1_1000, _ = timeit(lambda: evaluate_v1(model, VARIANT, G1000, BM, alpha, HORIZON), repeat=2)
-    t_json, r_json = timeit(lambda: study.simulate(model, scenario=sc, trajectory=False), repeat=15)
-    t_traj, r_traj = timeit(lambda: study.simulate(model, scenario=sc), repeat=15)
-    t_kern, (acc, _, _) = timeit(lambda: ExactEngine.run_many(model, sc, gains[None, :]), repeat=15)
-    t_40, df40 = timeit(lambda: study.evaluate(model, gains=G40, scenario=sc), repeat=7)
-    t_1000, df1000 = timeit(lambda: study.evaluate(model, gains=G1000, scenario=sc), repeat=2)
+    t_v1, b_v1, (a1, _, n1) = timeit(lambda: evaluate_v1(model, VARIANT, gains[None, :], BM, alpha, HORIZON), repeat=15)
+    t_v1_40, b_v1_40, (a40, _, _) = timeit(lambda: evaluate_v1(model, VARIANT, G40, BM, alpha, HORIZON), repeat=7)
+    t_v1_1000, b_v1_1000, _ = timeit(lambda: evaluate_v1(model, VARIANT, G1000, BM, alpha, HORIZON), repeat=2)
+    t_json, b_json, r_json = timeit(lambda: study.simulate(model, scenario=sc, trajectory=False), repeat=50)
+    t_traj, b_traj, r_traj = timeit(lambda: study.simulate(model, scenario=sc), repeat=50)
+    t_kern, b_kern, (acc, _, _) = timeit(lambda: ExactEngine.run_many(model, sc, gains[None, :]), repeat=50)
+    t_40, b_40, df40 = timeit(lambda: study.evaluate(model, gains=G40, scenario=sc), repeat=7)
+    t_1000, b_1000, df1000 = timeit(lambda: study.evaluate(model, gains=G1000, scenario=sc), repeat=2)
     err = abs(r_json.metrics["itae"] / itae_ref - 1)
     err40 = rel(df40["itae"].to_numpy()[:8], pop_ref)
     rows += [
-        ("before issue 8: kernel, one gain set", t_v1, abs(a1[0, ITAE_V1] / itae_ref - 1), t_v1),
-        ("before issue 8: population of 40, per simulation", t_v1_40 / 40, rel(a40[:8, ITAE_V1], pop_ref), t_v1_40 / 40),
-        ("before issue 8: population of 1000, per simulation", t_v1_1000 / 1000, None, t_v1_1000 / 1000),
-        ("exact: simulate(), metrics only (incl. Python)", t_json, err, t_v1),
-        ("exact: simulate(), trajectory kept (incl. Python)", t_traj, abs(r_traj.metrics["itae"] / itae_ref - 1), t_v1),
-        ("exact: run_many(), one gain set, with its set-up", t_kern, abs(acc[0, I_ITAE] / itae_ref - 1), t_v1),
-        ("exact: evaluate() on 40 gain sets, per simulation", t_40 / 40, err40, t_v1_40 / 40),
-        ("exact: evaluate() on 1000 gain sets, per simulation", t_1000 / 1000, None, t_v1_1000 / 1000),
+        ("before issue 8: kernel, one gain set", t_v1, b_v1, abs(a1[0, ITAE_V1] / itae_ref - 1), t_v1),
+        ("before issue 8: population of 40, per simulation", t_v1_40 / 40, b_v1_40 / 40, rel(a40[:8, ITAE_V1], pop_ref),
+         t_v1_40 / 40),
+        ("before issue 8: population of 1000, per simulation", t_v1_1000 / 1000, b_v1_1000 / 1000, None, t_v1_1000 / 1000),
+        ("exact: simulate(), metrics only (incl. Python)", t_json, b_json, err, t_v1),
+        ("exact: simulate(), trajectory kept (incl. Python)", t_traj, b_traj, abs(r_traj.metrics["itae"] / itae_ref - 1),
+         t_v1),
+        ("exact: run_many(), one gain set, with its set-up", t_kern, b_kern, abs(acc[0, I_ITAE] / itae_ref - 1), t_v1),
+        ("exact: evaluate() on 40 gain sets, per simulation", t_40 / 40, b_40 / 40, err40, t_v1_40 / 40),
+        ("exact: evaluate() on 1000 gain sets, per simulation", t_1000 / 1000, b_1000 / 1000, None, t_v1_1000 / 1000),
     ]
     try:
         print("CasADi integrator with events ...", flush=True)
-        t_ca, rc = timeit(lambda: study.simulate(model, scenario=sc, engine="casadi"), repeat=3)
-        rows.append(("casadi: erk, events, Pade(5)", t_ca, abs(rc.metrics["itae"] / itae_ref - 1), t_v1))
+        t_ca, b_ca, rc = timeit(lambda: study.simulate(model, scenario=sc, engine="casadi"), repeat=3)
+        rows.append(("casadi: erk, events, Pade(5)", t_ca, b_ca, abs(rc.metrics["itae"] / itae_ref - 1), t_v1))
     except ImportError as exc:  # pragma: no cover
         print(f"CasADi engine unavailable: {exc}")
-    rows.append(("scipy solve_ivp oracle (DOP853 rtol 1e-12, method of steps, events)", t_or, 0.0, t_v1))
+    rows.append(("scipy solve_ivp oracle (DOP853 rtol 1e-12, method of steps, events)", t_or, t_or, 0.0, t_v1))
 
-    df = pd.DataFrame(rows, columns=["engine", "time_per_sim_s", "rel_itae_error", "baseline_s"])
+    df = pd.DataFrame(rows, columns=["engine", "time_per_sim_s", "best_per_sim_s", "rel_itae_error", "baseline_s"])
     df["ratio_to_oracle"] = t_or / df["time_per_sim_s"]
     df["speedup_vs_before"] = df["baseline_s"] / df["time_per_sim_s"]
     flop_limit_s = FLOPS_PER_STEP * n_steps / SUSTAINED_FLOPS
@@ -149,12 +155,13 @@ def main():
           f"oracle ITAE {itae_ref:.10f}, {len(ref.switch_times)} switches; population of 40: "
           f"{df40['n_switches'].mean():.1f} switches on average")
     print()
-    print("| engine | time per simulation | rel. ITAE error vs oracle | speed-up vs oracle | vs before issue 8 | "
-          "GFlop/s | x flop limit |")
-    print("|---|---|---|---|---|---|---|")
+    print("| engine | time per simulation: median | best | rel. ITAE error vs oracle | speed-up vs oracle | "
+          "vs before issue 8 | GFlop/s | x flop limit |")
+    print("|---|---|---|---|---|---|---|---|")
     for _, r in df.iterrows():
         e = "" if r.rel_itae_error is None or pd.isna(r.rel_itae_error) else f"{r.rel_itae_error:.1e}"
-        print(f"| {r.engine} | {r.time_per_sim_s * 1e3:.3f} ms | {e} | {r.ratio_to_oracle:,.0f}x | "
+        print(f"| {r.engine} | {r.time_per_sim_s * 1e3:.3f} ms | {r.best_per_sim_s * 1e3:.3f} ms | {e} | "
+              f"{r.ratio_to_oracle:,.0f}x | "
               f"{r.speedup_vs_before:.2f}x | {r.gflops:.2f} | {r.x_flop_limit:.0f}x |")
     print()
     print(f"flop limit of the exact map: {FLOPS_PER_STEP} flops x {n_steps} steps at "
