@@ -60,7 +60,7 @@ def population_run(model, backlash_model, G):
     n = G.shape[0]
     acc, flags, nsw = np.zeros((n, N_ACC)), np.zeros(n, np.int64), np.zeros(n, np.int64)
     rec = new_record(0, 0)
-    t, _ = timeit(lambda: kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec), repeat=9)
+    t, _, _ = timeit(lambda: kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec), repeat=9)
     counts = np.zeros(3)
     for i in range(n):  # a gain set alone takes the same decisions as in a block (same bits)
         _, _, Ri = kernel_inputs(model, scenario, G[i:i + 1])
@@ -119,7 +119,7 @@ def slow_pieces(M, h):
                                 ("switch search", _locate_loop, (M, s, X, K, coef, pts)),
                                 ("advance", _advance_loop, (X, K, z, out))):
             fn(*args, 10)
-            t, _ = timeit(lambda fn=fn, args=args: fn(*args, N_CALLS), repeat=3)
+            t, _, _ = timeit(lambda fn=fn, args=args: fn(*args, N_CALLS), repeat=3)
             rows.append({"what": f"slot {s} (mode {s - 1}), degree {K} of {M.K[s]}: {piece}", "value": t / N_CALLS * 1e9,
                          "unit": "ns"})
     return rows
@@ -211,7 +211,7 @@ def call_overhead():
                           ("one 2-D array", _calls_one, a),
                           ("ten arrays in a NamedTuple, without numba's memory manager", _calls_tuple_free, t)):
         fn(arg, 10)
-        dt, _ = timeit(lambda fn=fn, arg=arg: fn(arg, N_CALLS * 5), repeat=3)
+        dt, _, _ = timeit(lambda fn=fn, arg=arg: fn(arg, N_CALLS * 5), repeat=3)
         rows.append({"what": f"call of a compiled function, {what}", "value": dt / (N_CALLS * 5) * 1e9, "unit": "ns"})
     return rows
 
