@@ -145,6 +145,8 @@ def _assemble_into(fixed, B, Bp, Dp, keep, Ca, Cb, with_b, out):
                 A[n + i, j] = Bp[i] * ca
                 if with_b:
                     A[n + npd + i, j] = Bp[i] * cb
+
+
 class _LoopParts(NamedTuple):
     """What the loop matrices take from the plant alone: the parameters, the contact mode's ``A`` and ``B``
     (``KEEP``), the delay's realisation (``Ap``, ``Bp`` column, ``Dp``) and the gain-free entries (``fixed``)."""
