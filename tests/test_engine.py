@@ -54,6 +54,25 @@ def test_population_equals_single_runs_bit_for_bit(model):
     assert np.array_equal(df["itae"].to_numpy(), df2["itae"].to_numpy()[::-1], equal_nan=True)
 
 
+@pytest.mark.parametrize("variant,bm,load_nm", [("pi", "physical", 0.0), ("parallel", "deadzone", 0.0),
+                                               ("feedback", "physical", 5.0), ("parallel", "none", 0.0)])
+def test_a_lone_gain_sets_deferred_metric_is_the_blocks_bit_for_bit(model, variant, bm, load_nm):
+    """simulate() runs a gain set alone, its metric pieces deferred and run eight at a time (kernel.flush_pieces);
+    in a population it runs in a block, its pieces added at each step: every metric the same bits."""
+    rng = np.random.default_rng(7)
+    G = np.array(PAPER_GAINS) * rng.uniform(0.5, 1.5, size=(9, 4))
+    sc = study.Scenario.from_model(model, variant=variant, backlash_model=bm, horizon=3.0, load_step_nm=load_nm)
+    df = study.evaluate(model, gains=G, scenario=sc)
+    compared = 0
+    for i in range(G.shape[0]):
+        m = study.simulate(model, gains=G[i], scenario=sc, trajectory=False).metrics
+        for k, v in m.items():
+            if k in df.columns and not isinstance(v, bool) and v is not None:
+                assert df[k].iloc[i] == v, (i, k)
+                compared += 1
+    assert compared >= 50  # most of the nine are stable: their integrals, extremes and times are compared
+
+
 def test_step_refinement_converges(model):
     ref = study.simulate(dataclasses.replace(model, numerics=Numerics(h=0.0001)), "pi", PAPER_GAINS, "physical")
     r = study.simulate(model, "pi", PAPER_GAINS, "physical")
