@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numba as nb
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import lapack, matrix_balance
 
 from . import routh
 from .plant import controller_rows, mode_matrices, param_vector
@@ -149,7 +149,9 @@ def _assemble_into(fixed, B, Bp, Dp, keep, Ca, Cb, with_b, out):
 
 class _LoopParts(NamedTuple):
     """What the loop matrices take from the plant alone: the parameters, the contact mode's ``A`` and ``B``
-    (``KEEP``), the delay's realisation (``Ap``, ``Bp`` column, ``Dp``) and the gain-free entries (``fixed``)."""
+    (``KEEP``), the delay's realisation (``Ap``, ``Bp`` column, ``Dp``), the gain-free entries (``fixed``) and
+    the balancing of the gain-free entries, with and without ``b``'s delay (``scale``, ``scale_a``: powers of 2,
+    ``scipy.linalg.matrix_balance``), from which the pole check's own balancing of each matrix starts."""
 
     p: np.ndarray
     A: np.ndarray
@@ -158,6 +160,8 @@ class _LoopParts(NamedTuple):
     Bp: np.ndarray
     Dp: float
     fixed: np.ndarray
+    scale: np.ndarray
+    scale_a: np.ndarray
 
 
 @lru_cache(maxsize=64)
@@ -173,8 +177,10 @@ def _loop_parts(plant, variant: str, pade_order: int) -> _LoopParts:
     fixed[:n, n + npd:] = B[:, 1:2] @ Cp
     fixed[n:n + npd, n:n + npd] = Ap
     fixed[n + npd:, n + npd:] = Ap
-    parts = _LoopParts(p, A, B, Ap, np.ascontiguousarray(Bp[:, 0]), float(Dp[0, 0]), fixed)
-    for a in (p, A, B, Ap, parts.Bp, fixed):
+    scale = matrix_balance(fixed, permute=False, separate=True)[1][0]
+    scale_a = matrix_balance(fixed[:n + npd, :n + npd], permute=False, separate=True)[1][0]
+    parts = _LoopParts(p, A, B, Ap, np.ascontiguousarray(Bp[:, 0]), float(Dp[0, 0]), fixed, scale, scale_a)
+    for a in (p, A, B, Ap, parts.Bp, fixed, scale, scale_a):
         a.setflags(write=False)  # cached: shared by every call
     return parts
 
@@ -210,7 +216,7 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     parts = _loop_parts(plant, variant, pade_order)
     undriven = not Cb[:, KEEP].any()
     A = _assemble(parts, Ca, None if undriven else Cb)
-    verdict = routh.verdicts(A, routh.SIGMA_REL)
+    verdict = routh.verdicts(A, parts.scale_a if undriven else parts.scale, routh.SIGMA_REL)
     stable = verdict == routh.STABLE
     near = np.flatnonzero(verdict == routh.UNDECIDED)
     if near.size:

@@ -28,6 +28,41 @@ jit = nb.njit(cache=True, nogil=True)
 
 
 @jit
+def balance(A):
+    """Scale ``A`` in place by a diagonal similarity of powers of 2 until its rows and columns are of comparable
+    norms (Parlett and Reinsch's balancing, as LAPACK's ``dgebal`` does before ``dgeev``): the same eigenvalues,
+    exactly, and a norm near the spectrum's scale. The loop's Pade realisation has entries up to ``1 / Td^5``,
+    which set its norm (1.7e7 for the paper's loop, 1e13 at order 9) and, unbalanced, its rounding."""
+    n = A.shape[0]
+    for _ in range(100):
+        done = True
+        for i in range(n):
+            c = 0.0
+            r = 0.0
+            for j in range(n):
+                if j != i:
+                    c += abs(A[j, i])
+                    r += abs(A[i, j])
+            if c == 0.0 or r == 0.0:
+                continue
+            s = c + r
+            f = 1.0
+            while c < 0.5 * r:
+                f *= 2.0
+                c *= 4.0
+            while c > 2.0 * r:
+                f *= 0.5
+                c *= 0.25
+            if (c + r) / f < 0.95 * s:
+                done = False
+                for j in range(n):
+                    A[i, j] /= f
+                    A[j, i] *= f
+        if done:
+            return
+
+
+@jit
 def hessenberg(A, H, v):
     """``H``: an upper Hessenberg matrix similar to ``A`` (Householder reflections); ``v``: work (n,)."""
     n = A.shape[0]
@@ -106,16 +141,23 @@ def hurwitz(a, r0, r1):
 
 
 @jit
-def verdicts(A, sigma_rel):
-    """:data:`STABLE`, :data:`UNSTABLE` or :data:`UNDECIDED` for each matrix of the stack ``A`` (m, n, n)."""
+def verdicts(A, scale, sigma_rel):
+    """:data:`STABLE`, :data:`UNSTABLE` or :data:`UNDECIDED` for each matrix of the stack ``A`` (m, n, n).
+
+    ``scale`` (n,): powers of 2 that balance the matrices' common part (``diag(scale)^-1 A diag(scale)``, exact),
+    from which :func:`balance` starts; ones where there is none."""
     m, n = A.shape[0], A.shape[1]
     out = np.zeros(m, np.int64)
-    H, v, P = np.empty((n, n)), np.empty(n), np.empty((n + 1, n + 1))
+    Ab, H, v, P = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((n + 1, n + 1))
     r0, r1 = np.empty(n // 2 + 2), np.empty(n // 2 + 2)
     for q in range(m):
         if not np.all(np.isfinite(A[q])):
             continue  # undecided: the eigenvalues say what they say
-        hessenberg(A[q], H, v)
+        for i in range(n):
+            for j in range(n):
+                Ab[i, j] = A[q, i, j] * scale[j] / scale[i]
+        balance(Ab)
+        hessenberg(Ab, H, v)
         sigma = sigma_rel * np.sqrt(np.sum(H * H))
         if hurwitz(charpoly(H, sigma, P), r0, r1):
             out[q] = STABLE

@@ -142,15 +142,15 @@ def test_routh_margin_decides_all_but_the_boundary(model):
     G = np.array(PAPER_GAINS) * rng.uniform(0.0, 3.0, size=(2000, 4))
     A = linear.loop_matrices(model.plant, "parallel", G)
     mr = np.linalg.eigvals(A).real.max(axis=1)
-    v = routh.verdicts(A, routh.SIGMA_REL)
+    v = routh.verdicts(A, np.ones(A.shape[1]), routh.SIGMA_REL)
     assert np.all(v[mr < -0.1] == routh.STABLE) and np.all(v[mr > 0.1] == routh.UNSTABLE)
     Gb = _boundary_gains(model, "parallel", rng, 3)
     Ab = linear.loop_matrices(model.plant, "parallel", Gb)
     mrb = np.linalg.eigvals(Ab).real.max(axis=1)
-    vb = routh.verdicts(Ab, routh.SIGMA_REL)
-    assert np.all(vb[np.abs(mrb) < 1e-6] == routh.UNDECIDED)
+    vb = routh.verdicts(Ab, np.ones(Ab.shape[1]), routh.SIGMA_REL)
+    assert np.all(vb[np.abs(mrb) < 1e-7] == routh.UNDECIDED) and np.any(np.abs(mrb) < 1e-7)
     bad = np.full_like(A[:1], np.nan)
-    assert routh.verdicts(bad, routh.SIGMA_REL)[0] == routh.UNDECIDED
+    assert routh.verdicts(bad, np.ones(bad.shape[1]), routh.SIGMA_REL)[0] == routh.UNDECIDED
 
 
 def test_routh_table_of_known_polynomials():
@@ -168,3 +168,25 @@ def test_routh_table_of_known_polynomials():
     H = np.triu(np.random.default_rng(1).normal(size=(6, 6)), -1)
     P = np.empty((7, 7))
     assert np.allclose(routh.charpoly(H, 0.5, P)[::-1], np.poly(H + 0.5 * np.eye(6)), rtol=1e-10, atol=1e-10)
+
+
+def test_routh_verdicts_hold_for_other_pade_orders_and_drives(model):
+    """The check balances each matrix (the Pade realisation's entries reach 1 / Td^order): the eigenvalues'
+    verdicts at Pade orders up to 9 (a 23 x 23 loop, whose norm is 1e13 unbalanced), and on drives whose
+    parameters span decades."""
+    from study.model_spec import with_plant
+
+    rng = np.random.default_rng(13)
+    g = np.array(PAPER_GAINS)
+    for order in (1, 3, 7, 9):
+        for variant in ("pi", "parallel", "feedback", "series"):
+            G = g * rng.uniform(0.0, 3.0, size=(400, 4))
+            expected = linear.max_real_poles(model.plant, variant, G, order) < 0
+            assert np.array_equal(linear.stable_mask(model.plant, variant, G, order), expected), (order, variant)
+    for _ in range(20):
+        drive = with_plant(model, **{name: getattr(model.plant, name) * 10 ** rng.uniform(-1.0, 1.0)
+                                     for name in ("Jm", "Jl", "bm", "bl", "k", "b", "Td", "Tc")})
+        for variant in ("pi", "parallel", "feedback", "series"):
+            G = g * 10 ** rng.uniform(-2.0, 1.0, size=(100, 4))
+            expected = linear.max_real_poles(drive.plant, variant, G) < 0
+            assert np.array_equal(linear.stable_mask(drive.plant, variant, G), expected), variant
