@@ -3,17 +3,19 @@
 SPEC's linear test asks whether every pole of the contact loop (delay by
 Pade) lies in the open left half-plane. Only that verdict is needed before a
 simulation, not the poles: the characteristic polynomial of the loop matrix
-(Householder reduction to Hessenberg form, then La Budde's recurrence) and
-the Routh table of its coefficients give it in about a fifth of the time of
-LAPACK's eigenvalues (``dgeev``, 12 us for a 10 x 10 matrix).
+(balanced, reduced to Hessenberg form by Householder reflections, then La
+Budde's recurrence) and the Routh table of its coefficients give it in about
+a quarter of the time of LAPACK's eigenvalues (``dgeev``; the README gives
+the figures).
 
 Rounding can move a verdict only where the largest real part is within the
 rounding of zero. The test is therefore made with a margin: ``A + sigma I``
 Hurwitz means every pole has a real part below ``-sigma`` (stable for sure),
 ``A - sigma I`` not Hurwitz means a pole at or right of ``+sigma`` (unstable
-for sure), with ``sigma = SIGMA_REL * ||A||_F``. A matrix between the two is
-left undecided, and :func:`study.linear.stable_mask` gives it to the
-eigenvalues, so that the verdicts are those of ``max real part < 0``.
+for sure), with ``sigma = SIGMA_REL * ||A||_F`` of the balanced matrix. A
+matrix between the two is left undecided, and :func:`study.linear.stable_mask`
+gives it to the eigenvalues, so that the verdicts are those of ``max real
+part < 0``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-SIGMA_REL = 1e-10  # the margin, relative to the Frobenius norm of the matrix (about 1.7e-3 rad/s for the paper's loop)
+SIGMA_REL = 1e-10  # the margin, relative to the balanced matrix's Frobenius norm (about 1.2e-6 rad/s, the paper's loop)
 STABLE, UNDECIDED, UNSTABLE = -1, 0, 1
 
 jit = nb.njit(cache=True, nogil=True)
