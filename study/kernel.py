@@ -1825,7 +1825,9 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
     (:func:`lanes_push`); then lane by lane, a live lane that is not quiet runs the
     scalar full step (:func:`lane_full_step`); then the metric pieces of the quiet
     lanes (:func:`lanes_metric`; those to be split, one by one), and every lane's
-    end becomes its start (:func:`lanes_commit`).
+    end becomes its start (:func:`lanes_commit`). A lane alone (W = 1) defers its
+    quiet steps' metric pieces instead and runs them eight at a time
+    (:func:`pend_piece`, :func:`flush_pieces`), before a full step and at the end.
     """
     W = len(lanes)
     Wr = W + 0  # the width as a run-time integer: the scalar pieces below are compiled once for every width
