@@ -547,6 +547,15 @@ def cmd_pareto(args) -> int:
     return 0
 
 
+def _notice_first_compile() -> None:
+    """One line on standard error before a run that compiles the exact engine first (a fresh clone or cache)."""
+    from .engine import kernel_is_cached
+
+    if kernel_is_cached() is False:
+        print(f"{PROG}: compiling the exact engine for its first run (about 1.5 min on 2 cores; cached for the next "
+              "runs)", file=sys.stderr, flush=True)
+
+
 def main(argv=None) -> int:
     """Run the command line; returns the exit status (the module's docstring)."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -557,6 +566,7 @@ def main(argv=None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
+        _notice_first_compile()
         return args.func(args)
 
     return run_guarded(PROG, run, debug="--debug" in argv)

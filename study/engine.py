@@ -20,6 +20,7 @@ casadi    the cross-check: CasADi's integrator with zero-crossing events,
 from __future__ import annotations
 
 import math
+import os
 import threading
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -224,6 +225,17 @@ class ExactEngine:
                    "Ts": rec.Ts[:nrec].copy(), "Tm": rec.Tm[:nrec].copy(), "u": rec.u[:nrec].copy()}
         return Trace(acc[0], int(flags[0]) & ~TRUNCATED, int(nsw[0]), signals, rec.sw_t[:ns].copy(), rec.sw_mode[:ns].copy(),
                      {"h_s": S.h})
+
+
+def kernel_is_cached() -> bool | None:
+    """Whether numba's cache holds the exact engine's kernel (False on a fresh clone: the first run compiles it,
+    about 1.5 min on a 2-core machine); None where numba's cache index cannot be found (a numba of other
+    internals)."""
+    try:
+        index = kernel.run_population._cache._cache_file._index_path
+    except AttributeError:
+        return None
+    return os.path.exists(index)
 
 
 _blocks = threading.local()  # one kernel.Block per thread: the kernel runs without the GIL

@@ -372,3 +372,24 @@ def test_ga_knobs_reach_the_settings():
 
 def test_study_error_is_bad_input_and_tool_error_is_not():
     assert issubclass(StudyError, ValueError) and not issubclass(ToolError, StudyError)
+
+
+def test_a_first_run_says_that_it_compiles_the_engine(capsys, monkeypatch, tmp_path):
+    """A fresh clone's first run compiles the kernel for about 1.5 min: one line on stderr says so; stdout stays
+    the JSON object; a warm cache says nothing."""
+    import study.engine
+
+    args = ["simulate", "--horizon", "0.1", "--json"]
+    with monkeypatch.context() as m:
+        m.setattr(study.engine, "kernel_is_cached", lambda: False)
+        assert main(args) == 0
+        out, err = capsys.readouterr()
+    assert "compiling the exact engine for its first run" in err and len(err.strip().splitlines()) == 1
+    assert json.loads(out)["variant"] == "pi"
+    assert study.engine.kernel_is_cached() is True  # the run above compiled or loaded it
+    assert main(args) == 0
+    assert capsys.readouterr().err == ""
+    code = "from study.engine import kernel_is_cached; print(kernel_is_cached())"
+    fresh = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})
+    assert fresh.stdout.strip() == "False", fresh.stderr
