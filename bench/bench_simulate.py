@@ -59,11 +59,24 @@ def timeit(fn, repeat=7, number=1):
     return float(np.median(ts)), float(np.min(ts)), out
 
 
+# the child's own peak: Linux keeps a process's ru_maxrss across exec, so a child forked from this process (its
+# RSS 0.4-1 GB after the oracle, the baseline and a compile) would report this process's size, not its own; VmHWM
+# belongs to the memory the child maps after exec (ru_maxrss where /proc is missing)
+_PEAK_CODE = """
+import resource, sys
+from study.cli import main
+rc = main(sys.argv[1:])
+try:
+    kb = next(float(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+except OSError:
+    kb = float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+print(kb, file=sys.stderr)
+"""
+
+
 def peak_rss_mb(args) -> float:
-    """Peak resident memory (MB) of one command-line run in a fresh process."""
-    code = ("import resource, sys; from study.cli import main; rc = main(sys.argv[1:]); "
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)")
-    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=ROOT)
+    """Peak resident memory (MB) of one command-line run in a fresh process: its own, not this process's."""
+    r = subprocess.run([sys.executable, "-c", _PEAK_CODE, *args], capture_output=True, text=True, cwd=ROOT)
     return float(r.stderr.strip().splitlines()[-1]) / 1024.0
 
 
