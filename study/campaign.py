@@ -482,7 +482,10 @@ def _run_local(workers: int, todo, settings, finished, out: Path) -> None:
         for fut in as_completed(futs):
             finished(futs[fut], fut.result())
     except BrokenProcessPool:
-        ex.shutdown(wait=False, cancel_futures=True)
+        # wait for the executor's manager thread, which ends the other workers and closes its wake-up pipe: left
+        # running, it raced the interpreter's exit hook that writes to that pipe, and Python 3.11 printed an
+        # "Exception ignored ... Bad file descriptor" traceback after the one-line error (seen once in CI)
+        ex.shutdown(wait=True, cancel_futures=True)
         raise ToolError(f"a campaign worker process died (killed, or out of memory); the finished runs are in "
                         f"{out}, the same command resumes") from None
     except BaseException:
