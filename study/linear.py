@@ -190,6 +190,15 @@ def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     return loop_matrices(plant, variant, gains, pade_order)[0]
 
 
+def _loop_stack(plant, variant: str, gains, pade_order: int):
+    """The loop matrices of gain sets ``gains``, their plant's parts, and whether no gain set drives the delay
+    of ``b`` (then the matrices leave that block out: its poles are the Pade approximant's alone)."""
+    Ca, Cb = _gain_rows(plant, variant, gains)
+    parts = _loop_parts(plant, variant, pade_order)
+    undriven = not Cb[:, KEEP].any()
+    return _assemble(parts, Ca, None if undriven else Cb), parts, undriven
+
+
 def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
     """Largest real part of the contact-loop poles of many gain sets (shape (n, 4)) at once.
 
@@ -198,12 +207,9 @@ def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> 
     approximant's poles: the eigenvalues are those of the rest and of that
     block (10 x 10 and a cached 5 x 5 instead of 15 x 15: two thirds of the time).
     """
-    Ca, Cb = _gain_rows(plant, variant, gains)
-    parts = _loop_parts(plant, variant, pade_order)
-    if not Cb[:, KEEP].any():
-        rest = _max_real_eigenvalue(_assemble(parts, Ca, None))
-        return np.maximum(rest, _pade_max_real(plant.Td, pade_order))
-    return _max_real_eigenvalue(_assemble(parts, Ca, Cb))
+    A, _parts, undriven = _loop_stack(plant, variant, gains, pade_order)
+    rest = _max_real_eigenvalue(A)
+    return np.maximum(rest, _pade_max_real(plant.Td, pade_order)) if undriven else rest
 
 
 def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
@@ -212,10 +218,7 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     (:mod:`study.routh`); the eigenvalues settle the gain sets within that margin of the boundary.
     As in :func:`max_real_poles`, ``pi``'s undriven delay block is tested apart: its poles are Pade's.
     """
-    Ca, Cb = _gain_rows(plant, variant, gains)
-    parts = _loop_parts(plant, variant, pade_order)
-    undriven = not Cb[:, KEEP].any()
-    A = _assemble(parts, Ca, None if undriven else Cb)
+    A, parts, undriven = _loop_stack(plant, variant, gains, pade_order)
     verdict = routh.verdicts(A, parts.scale_a if undriven else parts.scale, routh.SIGMA_REL)
     stable = verdict == routh.STABLE
     near = np.flatnonzero(verdict == routh.UNDECIDED)
