@@ -65,10 +65,10 @@ def balance(A):
 
 
 @jit
-def hessenberg(A, H, v):
-    """``H``: an upper Hessenberg matrix similar to ``A`` (Householder reflections); ``v``: work (n,)."""
-    n = A.shape[0]
-    H[:, :] = A
+def hessenberg(H, v):
+    """``H`` reduced in place to an upper Hessenberg matrix similar to it (Householder reflections); ``v``: work
+    (n,)."""
+    n = H.shape[0]
     for k in range(n - 2):
         norm2 = 0.0
         for i in range(k + 1, n):
@@ -150,17 +150,21 @@ def verdicts(A, scale, sigma_rel):
     from which :func:`balance` starts; ones where there is none."""
     m, n = A.shape[0], A.shape[1]
     out = np.zeros(m, np.int64)
-    Ab, H, v, P = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((n + 1, n + 1))
+    H, v, P = np.empty((n, n)), np.empty(n), np.empty((n + 1, n + 1))
     r0, r1 = np.empty(n // 2 + 2), np.empty(n // 2 + 2)
     for q in range(m):
         if not np.all(np.isfinite(A[q])):
             continue  # undecided: the eigenvalues say what they say
         for i in range(n):
             for j in range(n):
-                Ab[i, j] = A[q, i, j] * scale[j] / scale[i]
-        balance(Ab)
-        hessenberg(Ab, H, v)
-        sigma = sigma_rel * np.sqrt(np.sum(H * H))
+                H[i, j] = A[q, i, j] * scale[j] / scale[i]
+        balance(H)
+        hessenberg(H, v)
+        norm2 = 0.0  # of the balanced matrix, which the reduction keeps (summed here without a temporary)
+        for i in range(n):
+            for j in range(n):
+                norm2 += H[i, j] * H[i, j]
+        sigma = sigma_rel * np.sqrt(norm2)
         if hurwitz(charpoly(H, sigma, P), r0, r1):
             out[q] = STABLE
         elif not hurwitz(charpoly(H, -sigma, P), r0, r1):
