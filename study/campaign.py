@@ -4,7 +4,7 @@ Each run (variant x backlash model x backlash size x GA reading x optimiser x
 seed) is one task. Its result is written atomically to ``runs/<key>.json`` and
 its per-generation history to ``histories/<key>.csv`` as soon as it finishes;
 a run file carries the hash of everything that determines it (model file,
-settings, code version), so a resumed campaign reuses exactly the runs that
+settings, the code that computes it: :func:`study.run.code_hash`), so a resumed campaign reuses exactly the runs that
 are still valid and recomputes the rest. Nothing half-written is ever read:
 files appear by ``os.replace`` of a finished temporary file.
 
@@ -33,7 +33,6 @@ before it are on disk and the same command resumes.
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
 import os
@@ -43,10 +42,9 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from . import __version__
@@ -54,39 +52,11 @@ from .atomic import atomic_write, atomic_write_text, check_folder, move, write_e
 from .errors import StudyError, ToolError
 from .ga import READINGS, GASettings
 from .model_spec import load_model
-from .objective import GENES, CachedObjective, Objective
-from .optimizers import OPTIMIZERS, run_optimizer
+from .optimizers import OPTIMIZERS
+from .run import RESULT_COLUMNS, RunSpec, code_hash, execute_run, run_hash
 from .scenario import Scenario
 
-RESULT_COLUMNS = (
-    "variant", "backlash_model", "backlash_deg", "play", "ga", "optimizer", "seed",
-    "kp", "ki", "kp1", "kd1", "objective", "feasible",
-    "itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error",
-    "peak_time_s", "stable", "settled", "n_switches", "n_simulations", "wall_s", "key",
-)
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One task of a campaign; everything a worker needs, and nothing else."""
-
-    model_path: str
-    variant: str
-    backlash_model: str
-    backlash_deg: float
-    play: str
-    ga: str
-    optimizer: str
-    seed: int
-    horizon: float
-    budget: int
-    r0: float = 1.0
-
-    @property
-    def key(self) -> str:
-        deg = f"{self.backlash_deg:g}".replace(".", "p")
-        opt = self.ga if self.optimizer == "ga" else self.optimizer
-        return f"{self.variant}-{self.backlash_model}-{deg}deg-{self.play}-{opt}-s{self.seed}"
+__all__ = ["RESULT_COLUMNS", "RunSpec", "parse_list", "parse_seeds", "run_campaign", "summarise"]
 
 
 def parse_list(text: str, allowed=None, name="value") -> list[str]:
@@ -129,69 +99,11 @@ def parse_seeds(text: str) -> list[int]:
     return sorted(set(out))
 
 
-# what computes a run: model file -> plant -> maps -> kernel -> metrics -> objective -> optimiser -> row
-NUMERICAL_MODULES = ("model_spec", "scenario", "plant", "discretise", "kernel", "accumulator", "engine", "linear",
-                     "routh", "metrics", "simulation", "objective", "ga", "optimizers", "campaign")
-
-
-def code_version() -> str:
-    root = Path(__file__).resolve().parent.parent
-    try:
-        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        rev = ""
-    return f"{__version__}+{rev}" if rev else __version__
-
-
-def _code_hash() -> str:
-    """Hash of the modules that compute a run's result: a changed engine or optimiser invalidates old runs.
-
-    Help texts (cli), plotting, file handling and the report are left out, so editing them keeps every
-    stored run (:data:`NUMERICAL_MODULES`).
-    """
-    h = hashlib.sha256()
-    here = Path(__file__).resolve().parent
-    for name in NUMERICAL_MODULES:
-        p = here / f"{name}.py"
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()[:16]
-
-
-def run_hash(spec: RunSpec, model_fingerprint: str, settings: GASettings, code: str) -> str:
-    blob = json.dumps({"spec": asdict(spec) | {"model_path": None}, "model": model_fingerprint, "ga": asdict(settings),
-                       "code": code}, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:20]
-
-
 def _atomic_frame(df: pd.DataFrame, path: Path, kind: str) -> None:
     if kind == "parquet":
         atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False), make_dirs=True)
     else:
         atomic_write(path, lambda tmp: df.to_csv(tmp, index=False), make_dirs=True)
-
-
-def execute_run(spec: RunSpec, settings: GASettings) -> dict:
-    """Run one task: pure in its arguments, so any worker gives the same result."""
-    model = load_model(spec.model_path)
-    scenario = Scenario.from_model(model, variant=spec.variant, backlash_model=spec.backlash_model,
-                                   backlash_deg=spec.backlash_deg, play=spec.play, horizon=spec.horizon, r0=spec.r0)
-    objective = Objective.from_model(model)
-    s = GASettings(**{**asdict(settings), "reading": spec.ga})
-    res = run_optimizer(spec.optimizer, CachedObjective(model, scenario, objective), s, spec.seed, spec.budget)
-    row = {
-        "variant": spec.variant, "backlash_model": spec.backlash_model, "backlash_deg": spec.backlash_deg,
-        "play": spec.play, "ga": spec.ga, "optimizer": spec.optimizer, "seed": spec.seed,
-        **dict(zip(GENES, map(float, res.gains))), "objective": res.objective,
-        "feasible": bool(objective.feasible(res.objective)),
-        **{k: res.metrics[k] for k in ("itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s",
-                                       "settling_time_s", "steady_state_error", "peak_time_s", "stable",
-                                       "settled", "n_switches")},
-        "n_simulations": res.n_simulations, "wall_s": res.wall_s, "key": spec.key,
-    }
-    row = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
-    return {"row": row, "history": res.history.to_dict("list")}
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -281,6 +193,16 @@ def _load_done(out: Path, spec: RunSpec, h: str) -> tuple[dict | None, bool]:
     move(kept_hist, hist)
     move(kept_run, run)
     return rec["row"], moved
+
+
+def code_version() -> str:
+    root = Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    return f"{__version__}+{rev}" if rev else __version__
 
 
 def package_versions() -> dict:
@@ -421,7 +343,7 @@ class _lock:
 
 def _run_specs(out: Path, specs, model, settings, workers, client, progress, grid) -> pd.DataFrame:
     """Run what is not on disk yet, store each run as it finishes, then the tables and the manifest."""
-    code = _code_hash()
+    code = code_hash()
     hashes = {s.key: run_hash(s, model.fingerprint, settings, code) for s in specs}
     rows: dict[str, dict] = {}
     todo = []

@@ -3,14 +3,17 @@
 import importlib.metadata
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pandas as pd
 import pytest
 
+from study import run
 from study.campaign import parse_seeds, run_campaign
 
 SMALL = {"population": 8, "generations": 3}
@@ -207,3 +210,21 @@ def test_a_second_campaign_on_the_same_folder_stops_with_one_line(tmp_path, cli)
         r = cli("campaign", "--out", str(out), "--seeds", "0", "--generations", "1", "--population", "4")
     assert r.returncode == 2 and "another campaign is running" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not list((out / "runs").iterdir())
+
+
+def test_the_code_hash_covers_what_computes_a_run_and_not_its_executors(tmp_path):
+    # issue 8, item 4: error handling or a help text edited keeps every stored run; the engine or the run edited not
+    src = Path(run.__file__).resolve().parent
+    copy = tmp_path / "study"
+    shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert run.code_hash(copy) == run.code_hash()
+    for name in ("campaign", "cli", "atomic", "plotting"):
+        (copy / f"{name}.py").write_text((copy / f"{name}.py").read_text() + "\n# edited\n")
+    assert run.code_hash(copy) == run.code_hash()
+    for name in ("run", "kernel", "ga"):
+        edited = copy / f"{name}.py"
+        before = edited.read_text()
+        edited.write_text(before + "\n# edited\n")
+        assert run.code_hash(copy) != run.code_hash(), name
+        edited.write_text(before)
+    assert "campaign" not in run.NUMERICAL_MODULES and "cli" not in run.NUMERICAL_MODULES
