@@ -461,29 +461,35 @@ def _first_crossing(coef, K, dmax, eps, pts):
 
 
 @jit_step
-def fast_map(Phi, GamH, aff, s, x, ra, rb, ja, jb, has_b, xn):
-    """The exact map of mode slot s over one step: the end state ``xn``.
+def map_data(Phi, GamH, aff, s, x, data, has_b, xn):
+    """The exact map of mode slot s over one step, from state ``x`` and the delayed interval's Hermite data
+    ``data`` (:func:`_step_data`'s): the end state ``xn``.
 
-    ``ja``, ``jb``: register entries at the ends of the delayed interval (right
-    limits at its start, left limits at its end).
+    The multiply-adds run in the order of a lane's quiet step (:func:`lanes_map`: the affine part, input a's
+    six, the state's, input b's six): one map for the full step and the echo step.
     """
-    d0, d1, d2, d3, d4, d5 = ra[ja, RV], ra[ja, RFR], ra[ja, RSR], ra[jb, RV], ra[jb, RFL], ra[jb, RSL]
-    e0, e1, e2, e3, e4, e5 = rb[ja, RV], rb[ja, RFR], rb[ja, RSR], rb[jb, RV], rb[jb, RFL], rb[jb, RSL]
     for i in range(NX):
-        v = aff[s, i] + (GamH[s, i, 0] * d0 + GamH[s, i, 1] * d1 + GamH[s, i, 2] * d2
-                         + GamH[s, i, 3] * d3 + GamH[s, i, 4] * d4 + GamH[s, i, 5] * d5)
-        if has_b:
-            v += (GamH[s, i, 6] * e0 + GamH[s, i, 7] * e1 + GamH[s, i, 8] * e2
-                  + GamH[s, i, 9] * e3 + GamH[s, i, 10] * e4 + GamH[s, i, 11] * e5)
+        v = aff[s, i]
+        for jj in range(NC):
+            v += GamH[s, i, jj] * data[jj]
         for j in range(NX):
             v += Phi[s, i, j] * x[j]
+        if has_b:
+            for jj in range(NC):
+                v += GamH[s, i, NC + jj] * data[NC + jj]
         xn[i] = v
 
 
 @jit_step
-def fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue):
-    """:func:`fast_map`, with the slope ``xd`` at the step's end and the inputs there ``ue`` (the full step)."""
-    fast_map(Phi, GamH, aff, s, x, ra, rb, ja, jb, has_b, xn)
+def fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, data, xn, xd, ue):
+    """The exact map of mode slot s over one step (:func:`map_data`): the end state ``xn``, its slope ``xd``
+    and the inputs there ``ue`` (the full step).
+
+    ``ja``, ``jb``: register entries at the ends of the delayed interval (right limits at its start, left
+    limits at its end), read into ``data``.
+    """
+    _step_data(ra, rb, ja, jb, data)
+    map_data(Phi, GamH, aff, s, x, data, has_b, xn)
     _end_inputs(ra, rb, jb, h, ue)
     _deriv(A, B, c, s, xn, ue[0], ue[1], xd)
 
@@ -948,19 +954,6 @@ def slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec):
 # at the kink), the slow step does it as before.
 
 
-@jit_step
-def _map_data(Phi, GamH, aff, s, x, data, has_b, xn):
-    """:func:`fast_map` with the Hermite data of the delayed interval from ``data`` (:func:`_step_data`'s)."""
-    for i in range(NX):
-        v = aff[s, i]
-        for jj in range(NC):
-            v += GamH[s, i, jj] * data[jj]
-        if has_b:
-            for jj in range(NC):
-                v += GamH[s, i, NC + jj] * data[NC + jj]
-        for j in range(NX):
-            v += Phi[s, i, j] * x[j]
-        xn[i] = v
 
 
 @jit_step
@@ -1021,7 +1014,7 @@ def _echo_map(M, S, lane, sk):
     for q in range(IA, IB + NC):
         z2[q] = sign * (z[q] - z2[q])  # the short piece minus the long one's extension, from the kink
     _kink_response(M, s, z2, h, TAYLOR_TOL * scale, 1.0 - sk if long_left else -sk, lane.X, w)
-    _map_data(M.Phi, M.GamH, M.aff, s, lane.x, data, S.has_b, lane.xn)
+    map_data(M.Phi, M.GamH, M.aff, s, lane.x, data, S.has_b, lane.xn)
     for i in range(NX):
         if long_left:  # the response at the step's end
             lane.xn[i] += w[i]
@@ -1214,7 +1207,7 @@ def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     elif fst[F_KNEXT] < (j + 1) * h:
         slow = not echo_step(M, S, C, lane, k, ja, jb)
     else:
-        fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, xn, xd, ue)
+        fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, lane.data, xn, xd, ue)
         slow = guard_test(G, g0, ng, s, x, xn, xd, xdR, h)
     if slow:
         ist[S_NSLOW] += 1
