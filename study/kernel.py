@@ -29,7 +29,7 @@ at a time:
    :func:`lanes_gather` reads the delayed interval's data from the block's
    registers (lane innermost), :func:`lanes_map` gives the end state
    ``x+ = Phi x + GamH U + aff``, the guards' values and slopes, the slope and
-   curvature of ``wl`` (as a third guard) and the register entries (:func:`_lane_signal`);
+   curvature of ``wl`` (as a third guard) and the register entries (emitted code, :func:`_quiet_rows`);
    :func:`lanes_quiet` tests which lanes' steps stay quiet (the guards' Hermite
    cubic test :func:`graze`, no echo of a past switch, smooth delayed signals)
    and :func:`lanes_push` writes every lane's register entries (a lane that is
@@ -64,7 +64,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 from llvmlite import ir
-from numba.core import types
+from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 from .accumulator import (
@@ -1404,108 +1404,148 @@ def lanes_gather(F, reg, ja, jb, jr, lanes):
         copy_lanes(F, (L_KINK + 2 * sig + 1) * W, reg, reg_at(jr, sig, RFR, W), lanes)
 
 
-@jit_step
-def _lane_signal(F, W, o, out, h):
-    """A signal's register entry at the step's end for every lane, from the end state alone.
-
-    The slope ``C x' = CA xn + CB u + Cc`` and the curvature ``CA x' + CB u' =
-    CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the
-    quiet step never forms ``x'`` (``u``, ``u'``: the inputs and their slopes at
-    the end, from the delayed interval's data). Scaled by h and h^2 as in the
-    register.
-    """
-    for l in range(W):
-        u0 = F[(L_D + 3) * W + l]
-        u1 = F[(L_D + NC + 3) * W + l]
-        du0 = F[(L_D + 4) * W + l] / h
-        du1 = F[(L_D + NC + 4) * W + l] / h
-        v = F[(o + SG_D) * W + l]
-        f = F[(o + SG_CC) * W + l] + F[(o + SG_CB) * W + l] * u0 + F[(o + SG_CB + 1) * W + l] * u1
-        sv = (F[(o + SG_CAC) * W + l] + F[(o + SG_CAB) * W + l] * u0 + F[(o + SG_CAB + 1) * W + l] * u1
-              + F[(o + SG_CB) * W + l] * du0 + F[(o + SG_CB + 1) * W + l] * du1)
-        for j in range(NX):
-            xv = F[(L_XN + j) * W + l]
-            v += F[(o + SG_C + j) * W + l] * xv
-            f += F[(o + SG_CA + j) * W + l] * xv
-            sv += F[(o + SG_CAA + j) * W + l] * xv
-        F[(L_REG + out) * W + l] = v
-        F[(L_REG + out + 1) * W + l] = h * f
-        F[(L_REG + out + 2) * W + l] = h * h * sv
+# The quiet step's dot products (the map, the guards, the register entries) as code emitted for every lane at
+# once: one basic block of straight-line code, in vectors of VEC lanes (the copies' width: a row stored in
+# fours is read back in fours from the store buffer), or in scalars for a lane alone. Each multiply-add is
+# fused, in the order written, whatever W: the same bits alone and in a block by construction, where
+# numba's loops needed a column-by-column copy for the lone lane. The values stay in registers from the
+# map to the guards and signals, which numba's loops over F's rows reloaded (the gain: README, "Accuracy and speed").
+VEC = 4
 
 
-@jit_step
-def _map_one(F, has_b):
-    """The end state of a lane alone (W = 1), column by column: the state's rows are then SIMD vectors.
+class _LaneCode:
+    """Loads, stores and arithmetic on lanes ``off .. off + VEC - 1`` (or the one lane) of F's rows, for the
+    codegen of an intrinsic."""
 
-    Each entry gets the same multiply-adds in the same order as in a block,
-    so the same bits; the maps' rows are stored column by column for this.
-    """
-    xn = F[L_XN:L_XN + NX]
+    def __init__(self, context, builder, F_type, F, W, off):
+        n = min(VEC, W)
+        self.builder, self.W, self.off, self.n = builder, W, off, n
+        self.ty = ir.DoubleType() if n == 1 else ir.VectorType(ir.DoubleType(), n)
+        self.base = context.make_array(F_type)(context, builder, F).data
+        name = "llvm.fma.f64" if n == 1 else f"llvm.fma.v{n}f64"
+        self._fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(self.ty, [self.ty] * 3), name)
+
+    def _ptr(self, r):
+        p = self.builder.gep(self.base, [ir.Constant(ir.IntType(64), r * self.W + self.off)])
+        return self.builder.bitcast(p, self.ty.as_pointer())
+
+    def load(self, r):
+        return self.builder.load(self._ptr(r), align=8)
+
+    def store(self, r, v):
+        self.builder.store(v, self._ptr(r), align=8)
+
+    def fma(self, a, b, c):
+        """``c + a * b``, rounded once."""
+        return self.builder.call(self._fma, [a, b, c])
+
+    def splat(self, x):
+        """The scalar ``x`` in every lane."""
+        if self.n == 1:
+            return x
+        v = self.builder.insert_element(ir.Constant(self.ty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+        return self.builder.shuffle_vector(v, ir.Constant(self.ty, ir.Undefined),
+                                           ir.Constant(ir.VectorType(ir.IntType(32), self.n), [0] * self.n))
+
+
+def _dot_rows(c, v, rows, xs):
+    """``v + sum_j F[rows[j]] * xs[j]``, the multiply-adds in order."""
+    for r, x in zip(rows, xs):
+        v = c.fma(c.load(r), x, v)
+    return v
+
+
+def _emit_map(c, with_b):
+    """The end state (rows L_XN): the affine part, input a's six terms, the state's, input b's six; returned
+    as values for the guards and signals."""
+    xn = []
+    d_a = [c.load(L_D + j) for j in range(NC)]
+    d_b = [c.load(L_D + NC + j) for j in range(NC)]
+    x = [c.load(L_X + j) for j in range(NX)]
     for i in range(NX):
-        xn[i] = F[L_AFF + i]
-    for j in range(NC):
-        d = F[L_D + j]
-        for i in range(NX):
-            xn[i] += F[L_GAM + NX * j + i] * d
-    for j in range(NX):
-        xj = F[L_X + j]
-        for i in range(NX):
-            xn[i] += F[L_PHI + NX * j + i] * xj
-    if has_b:
-        for j in range(NC):
-            d = F[L_D + NC + j]
-            for i in range(NX):
-                xn[i] += F[L_GAM + NX * (NC + j) + i] * d
+        v = _dot_rows(c, c.load(L_AFF + i), [L_GAM + NX * j + i for j in range(NC)], d_a)
+        v = _dot_rows(c, v, [L_PHI + NX * j + i for j in range(NX)], x)
+        if with_b:
+            v = _dot_rows(c, v, [L_GAM + NX * (NC + j) + i for j in range(NC)], d_b)
+        c.store(L_XN + i, v)
+        xn.append(v)
+    return xn
+
+
+def _emit_guards(c, xn):
+    """The three guards and their slopes at the step's end (rows L_GE); the third is wl: its value wl'' (which
+    takes the inputs too), its slope wl'."""
+    u = [c.load(L_D + 3), c.load(L_D + NC + 3)]
+    for g in range(3):
+        ge = c.load(L_G0 + g)
+        if g == 2:
+            ge = _dot_rows(c, ge, [L_WLB, L_WLB + 1], u)
+        gd = _dot_rows(c, c.load(L_GC + g), [L_GB + 2 * g, L_GB + 2 * g + 1], u)
+        ge = _dot_rows(c, ge, [L_G + NX * g + j for j in range(NX)], xn)
+        gd = _dot_rows(c, gd, [L_GA + NX * g + j for j in range(NX)], xn)
+        c.store(L_GE + 2 * g, ge)
+        c.store(L_GE + 2 * g + 1, gd)
+
+
+def _emit_signal(c, xn, sig, h):
+    """Signal ``sig``'s register entry at the step's end (rows L_REG + 3 sig: value, slope times h, curvature
+    times h^2) from the end state alone: the slope ``C x' = CA xn + CB u + Cc`` and the curvature
+    ``CA x' + CB u' = CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the quiet step
+    never forms ``x'`` (``u``, ``u'``: the inputs and their slopes at the end, from the delayed interval's
+    data)."""
+    b = c.builder
+    o = L_SIG + sig * SIG_ROWS
+    u = [c.load(L_D + 3), c.load(L_D + NC + 3)]
+    du = [b.fdiv(c.load(L_D + 4), h), b.fdiv(c.load(L_D + NC + 4), h)]
+    v = _dot_rows(c, c.load(o + SG_D), [o + SG_C + j for j in range(NX)], xn)
+    f = _dot_rows(c, c.load(o + SG_CC), [o + SG_CB, o + SG_CB + 1], u)
+    f = _dot_rows(c, f, [o + SG_CA + j for j in range(NX)], xn)
+    sv = _dot_rows(c, c.load(o + SG_CAC), [o + SG_CAB, o + SG_CAB + 1, o + SG_CB, o + SG_CB + 1], u + du)
+    sv = _dot_rows(c, sv, [o + SG_CAA + j for j in range(NX)], xn)
+    c.store(L_REG + 3 * sig, v)
+    c.store(L_REG + 3 * sig + 1, b.fmul(h, f))
+    c.store(L_REG + 3 * sig + 2, b.fmul(b.fmul(h, h), sv))
+
+
+@intrinsic
+def _quiet_rows(typingctx, F, h, has_b, lanes):
+    """The quiet step's map, guards and register entries of every lane (:func:`lanes_map`), emitted."""
+    W = lanes.count
+    assert W == 1 or W % VEC == 0, "a block's lanes come in whole vectors"
+
+    def emit(context, builder, sig, args, with_b):
+        for off in range(0, W, VEC):
+            c = _LaneCode(context, builder, sig.args[0], args[0], W, off)
+            hv = c.splat(args[1])
+            xn = _emit_map(c, with_b)
+            _emit_guards(c, xn)
+            for s in range(2 if with_b else 1):
+                _emit_signal(c, xn, s, hv)
+
+    def codegen(context, builder, sig, args):
+        with builder.if_else(args[2]) as (with_b, without_b):
+            with with_b:
+                emit(context, builder, sig, args, True)
+            with without_b:
+                emit(context, builder, sig, args, False)
+        return context.get_dummy_value()
+
+    return types.void(F, h, has_b, lanes), codegen
 
 
 @jit_step
 def lanes_map(F, h, has_b, lanes):
     """The quiet step of every lane: the end state, the guards and their slopes, the curvature and slope of wl
     (the third guard's value and slope), the register entries (rows L_XN, L_GE, L_REG of F)."""
-    W = len(lanes)
-    if W == 1:
-        _map_one(F, has_b)
-    else:
-        for i in range(NX):
-            for l in range(W):
-                v = F[(L_AFF + i) * W + l]
-                for j in range(NC):
-                    v += F[(L_GAM + NX * j + i) * W + l] * F[(L_D + j) * W + l]
-                for j in range(NX):
-                    v += F[(L_PHI + NX * j + i) * W + l] * F[(L_X + j) * W + l]
-                F[(L_XN + i) * W + l] = v
-            if has_b:
-                for l in range(W):
-                    v = F[(L_XN + i) * W + l]
-                    for j in range(NC):
-                        v += F[(L_GAM + NX * (NC + j) + i) * W + l] * F[(L_D + NC + j) * W + l]
-                    F[(L_XN + i) * W + l] = v
-    for g in range(3):
-        for l in range(W):
-            u0 = F[(L_D + 3) * W + l]
-            u1 = F[(L_D + NC + 3) * W + l]
-            ge = F[(L_G0 + g) * W + l]
-            gd = F[(L_GC + g) * W + l] + F[(L_GB + 2 * g) * W + l] * u0 + F[(L_GB + 2 * g + 1) * W + l] * u1
-            if g == 2:  # wl'' takes the inputs too (g is a constant in the unrolled loop)
-                ge += F[L_WLB * W + l] * u0 + F[(L_WLB + 1) * W + l] * u1
-            for j in range(NX):
-                xv = F[(L_XN + j) * W + l]
-                ge += F[(L_G + NX * g + j) * W + l] * xv
-                gd += F[(L_GA + NX * g + j) * W + l] * xv
-            F[(L_GE + 2 * g) * W + l] = ge
-            F[(L_GE + 2 * g + 1) * W + l] = gd
-    _lane_signal(F, W, L_SIG, 0, h)
-    if has_b:
-        _lane_signal(F, W, L_SIG + SIG_ROWS, 3, h)
+    _quiet_rows(F, h, has_b, lanes)
 
 
 @jit_step
 def lanes_commit(F, lanes):
     """Every lane's end becomes its next start: the state, and the guards and their slopes."""
     W = len(lanes)
-    for q in range(NX):
-        for l in range(W):
-            F[(L_X + q) * W + l] = F[(L_XN + q) * W + l]
+    for q in range(NX):  # in the emitted code's vectors (copy_lanes): its loads then come from the store buffer
+        copy_lanes(F, (L_X + q) * W, F, (L_XN + q) * W, lanes)
     for q in range(4):
         for l in range(W):
             F[(L_GS + q) * W + l] = F[(L_GE + q) * W + l]
