@@ -1184,13 +1184,11 @@ def right_limit_entry(k, m, jb, R):
     return jb if jn > 0 else (0 if jn == 0 else R)
 
 
-@jit_step
+@jit
 def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
     """Step k with everything a step may hold: the slow step, right limits, the load step, any metric piece.
 
-    Returns False once the state has diverged. Inlined into :func:`lane_full_step`, its one caller: a call
-    copies every array of the structures it takes onto the stack (hundreds of words), which cost a
-    population with backlash a tenth of its time.
+    Returns False once the state has diverged.
     """
     Phi, GamH, aff, A, B, c, G, g0, ng = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0, M.ng
     x, xn, xd, xdR, xdd, ue, ra, rb, ist, fst = lane.x, lane.xn, lane.xd, lane.xdR, lane.xdd, lane.ue, lane.ra, \
