@@ -146,3 +146,64 @@ def test_a_switchs_echo_is_not_a_slow_step_where_its_own_echo_needs_none(model, 
     assert n >= 5 and flags[0] == 0
     assert ist[kernel.S_NFULL] >= 2 * n  # each switch and its echo take a full step
     assert slow_per_switch * n <= ist[kernel.S_NSLOW] <= slow_per_switch * n + 2  # + the short last step
+
+
+def _quiet_rows_reference(F, W, h, has_b):
+    """The quiet step's map, guards and register entries of every lane, from F's rows, in numpy (kernel's
+    row layout; no fused multiply-adds, so equal to the emitted code to rounding)."""
+    from study import kernel as k
+
+    R = F.reshape(-1, W)  # row r of every lane
+    NX, NC = k.NX, k.NC
+    d = R[k.L_D:k.L_D + 2 * NC]
+    gam = R[k.L_GAM:k.L_GAM + NX * 2 * NC].reshape(2 * NC, NX, W)  # column j of GamH, entry i
+    phi = R[k.L_PHI:k.L_PHI + NX * NX].reshape(NX, NX, W)
+    xn = R[k.L_AFF:k.L_AFF + NX] + np.einsum("jil,jl->il", gam[:NC], d[:NC]) + np.einsum("jil,jl->il", phi,
+                                                                                          R[k.L_X:k.L_X + NX])
+    if has_b:
+        xn = xn + np.einsum("jil,jl->il", gam[NC:], d[NC:])
+    u = np.stack([d[3], d[NC + 3]])
+    out = {"xn": xn}
+    for g in range(3):
+        ge = R[k.L_G0 + g] + np.einsum("jl,jl->l", R[k.L_G + NX * g:k.L_G + NX * (g + 1)], xn)
+        if g == 2:
+            ge = ge + R[k.L_WLB] * u[0] + R[k.L_WLB + 1] * u[1]
+        gd = (R[k.L_GC + g] + R[k.L_GB + 2 * g] * u[0] + R[k.L_GB + 2 * g + 1] * u[1]
+              + np.einsum("jl,jl->l", R[k.L_GA + NX * g:k.L_GA + NX * (g + 1)], xn))
+        out[f"g{g}"] = np.stack([ge, gd])
+    du = np.stack([d[4], d[NC + 4]]) / h
+    for sig in range(2 if has_b else 1):
+        o = k.L_SIG + sig * k.SIG_ROWS
+        row = lambda r, n=1, o=o: R[o + r:o + r + n]  # noqa: E731
+        v = row(k.SG_D)[0] + np.einsum("jl,jl->l", row(k.SG_C, NX), xn)
+        f = row(k.SG_CC)[0] + (row(k.SG_CB, 2) * u).sum(0) + np.einsum("jl,jl->l", row(k.SG_CA, NX), xn)
+        sv = (row(k.SG_CAC)[0] + (row(k.SG_CAB, 2) * u).sum(0) + (row(k.SG_CB, 2) * du).sum(0)
+              + np.einsum("jl,jl->l", row(k.SG_CAA, NX), xn))
+        out[f"reg{sig}"] = np.stack([v, h * f, h * h * sv])
+    return out
+
+
+@pytest.mark.parametrize("W", [1, 8])
+@pytest.mark.parametrize("has_b", [False, True])
+def test_the_emitted_quiet_step_computes_the_map_guards_and_register_entries(W, has_b):
+    # the emitted code (kernel._quiet_rows) indexes F's rows itself: checked here against the formulas, on random
+    # rows, for a lone lane (scalars) and a block (vectors of four lanes); the rows it must not touch stay put
+    from study import kernel as k
+
+    rng = np.random.default_rng(W + 2 * has_b)
+    F = rng.standard_normal(k.N_LROWS * W)
+    h = 1.5e-3
+    before = F.copy()
+    k.lanes_map(F, h, has_b, (0.0,) * W)
+    ref = _quiet_rows_reference(before, W, h, has_b)
+    R = F.reshape(-1, W)
+    np.testing.assert_allclose(R[k.L_XN:k.L_XN + k.NX], ref["xn"], rtol=1e-12, atol=1e-12)
+    for g in range(3):
+        np.testing.assert_allclose(R[k.L_GE + 2 * g:k.L_GE + 2 * g + 2], ref[f"g{g}"], rtol=1e-12, atol=1e-12)
+    for sig in range(2 if has_b else 1):
+        np.testing.assert_allclose(R[k.L_REG + 3 * sig:k.L_REG + 3 * sig + 3], ref[f"reg{sig}"], rtol=1e-12,
+                                   atol=1e-12)
+    written = {*range(k.L_XN, k.L_XN + k.NX), *range(k.L_GE, k.L_GE + 6),
+               *range(k.L_REG, k.L_REG + (6 if has_b else 3))}
+    kept = [r for r in range(k.N_LROWS) if r not in written]
+    np.testing.assert_array_equal(R[kept], before.reshape(-1, W)[kept])
