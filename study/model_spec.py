@@ -121,8 +121,8 @@ class Numerics:
     ``h_pi`` (s, optional: ``h`` where unset) is the step of variant ``pi``,
     which has no derivative path: its delayed signal's curvature does not jump
     where a switch's kink reaches the plant, so the delayed signal is smoother
-    and a longer step keeps the accuracy contract (measured: README,
-    "Accuracy and speed"). :meth:`step` picks the step of a variant.
+    and a longer step keeps the accuracy contract (measured:
+    docs/speed-history.md). :meth:`step` picks the step of a variant.
     """
 
     h: float = 0.001

@@ -5,8 +5,8 @@ Pade) lies in the open left half-plane. Only that verdict is needed before a
 simulation, not the poles: the characteristic polynomial of the loop matrix
 (balanced, reduced to Hessenberg form by Householder reflections, then La
 Budde's recurrence) and the Routh table of its coefficients give it in about
-a quarter of the time of LAPACK's eigenvalues (``dgeev``; the README gives
-the figures).
+a quarter of the time of LAPACK's eigenvalues (``dgeev``; the figures are in
+docs/speed-history.md).
 
 Rounding can move a verdict only where the largest real part is within the
 rounding of zero. The test is therefore made with a margin: ``A + sigma I``
