@@ -129,17 +129,20 @@ def _copy_vector(typingctx, dst, doff, src, soff, width):
     return types.void(dst, doff, src, soff, width), codegen
 
 
+VEC = 4  # lanes in one SIMD vector of a block's rows (AVX2: four doubles), for the copies and the emitted code
+
+
 @nb.njit(cache=True, inline="always", _nrt=False)
 def copy_lanes(dst, doff, src, soff, lanes):
     """``len(lanes)`` consecutive doubles from ``src[soff]`` to ``dst[doff]``: SIMD copies for a block.
 
-    In vectors of four (AVX2): a row that the lanes' loops have just written in
-    vectors of four is then read back from the store buffer; one load of eight
-    spanning two such stores cannot be (measured: a block 4 % slower).
+    In vectors of VEC: a row that the lanes' code has just written in vectors of
+    four is then read back from the store buffer; one load of eight spanning two
+    such stores cannot be (measured: a block 4 % slower).
     """
     if len(lanes) == W_BLOCK:
-        for half in range(0, W_BLOCK, 4):
-            _copy_vector(dst, doff + half, src, soff + half, 4)
+        for half in range(0, W_BLOCK, VEC):
+            _copy_vector(dst, doff + half, src, soff + half, VEC)
     else:
         for l in range(len(lanes)):
             dst[doff + l] = src[soff + l]
@@ -954,8 +957,6 @@ def slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec):
 # at the kink), the slow step does it as before.
 
 
-
-
 @jit_step
 def _hermite_end(z, o, delta, data, od):
     """Value, slope and curvature (times h, h^2) of the quintic ``z[o:o + NC]`` at fraction ``delta``: data[od:od + 3]."""
@@ -1410,7 +1411,6 @@ def lanes_gather(F, reg, ja, jb, jr, lanes):
 # fused, in the order written, whatever W: the same bits alone and in a block by construction, where
 # numba's loops needed a column-by-column copy for the lone lane. The values stay in registers from the
 # map to the guards and signals, which numba's loops over F's rows reloaded (the gain: README, "Accuracy and speed").
-VEC = 4
 
 
 class _LaneCode:
