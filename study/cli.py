@@ -39,10 +39,11 @@ class OneLineParser(argparse.ArgumentParser):
         raise StudyError(f"{message} (see '{self.prog} --help')")
 
 
-def add_command(sub, name: str, func, help_text: str) -> argparse.ArgumentParser:
-    """A subcommand ``name`` run by ``func(args)``, with the options every command has (``--debug``)."""
+def add_command(sub, name: str, func, help_text: str, simulates: bool = True) -> argparse.ArgumentParser:
+    """A subcommand ``name`` run by ``func(args)``, with the options every command has (``--debug``);
+    ``simulates``: whether it runs the exact engine (and so compiles it on a fresh clone)."""
     p = sub.add_parser(name, help=help_text, description=help_text)
-    p.set_defaults(func=func)
+    p.set_defaults(func=func, simulates=simulates)
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                    help=f"print the traceback of a failure (also: {DEBUG_ENV}=1)")
     return p
@@ -217,7 +218,8 @@ def _add_analyses(sub) -> None:
     rb.add_argument("--plot", metavar="FILE.png", help="the sweep, or the Monte Carlo's distributions")
 
     mg = add_command(sub, "margins", cmd_margins,
-                     "gain, phase and delay margins and the sensitivity peak, the delay exact (and by Pade)")
+                     "gain, phase and delay margins and the sensitivity peak, the delay exact (and by Pade)",
+                     simulates=False)
     _add_scenario(mg)
     mg.add_argument("--gains", type=_gains, default=None, help=GAINS_HELP)
     mg.add_argument("--json", action="store_true", help="print one JSON object")
@@ -547,8 +549,11 @@ def cmd_pareto(args) -> int:
     return 0
 
 
-def _notice_first_compile() -> None:
-    """One line on standard error before a run that compiles the exact engine first (a fresh clone or cache)."""
+def _notice_first_compile(args) -> None:
+    """One line on standard error before a run that compiles the exact engine first (a fresh clone or cache);
+    nothing for a command that does not run it (``margins``, ``simulate --engine casadi``)."""
+    if not args.simulates or getattr(args, "engine", "exact") != "exact":
+        return
     from .engine import kernel_is_cached
 
     if kernel_is_cached() is False:
@@ -566,7 +571,7 @@ def main(argv=None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
-        _notice_first_compile()
+        _notice_first_compile(args)
         return args.func(args)
 
     return run_guarded(PROG, run, debug="--debug" in argv)

@@ -393,3 +393,13 @@ def test_a_first_run_says_that_it_compiles_the_engine(capsys, monkeypatch, tmp_p
     fresh = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                            env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})
     assert fresh.stdout.strip() == "False", fresh.stderr
+
+
+@pytest.mark.parametrize("args", [["margins", "--json"], ["simulate", "--engine", "casadi", "--horizon", "0.05",
+                                                          "--json"]])
+def test_a_command_that_does_not_run_the_exact_engine_says_nothing_of_its_compile(capsys, monkeypatch, args):
+    import study.engine
+
+    monkeypatch.setattr(study.engine, "kernel_is_cached", lambda: False)
+    assert main(args) == 0
+    assert "compiling the exact engine" not in capsys.readouterr().err
