@@ -1472,10 +1472,16 @@ def _emit_map(c, with_b):
     return xn
 
 
-def _emit_guards(c, xn):
-    """The three guards and their slopes at the step's end (rows L_GE); the third is wl: its value wl'' (which
-    takes the inputs too), its slope wl'."""
+def _end_inputs_code(c, h):
+    """The inputs a, b at the step's end and their slopes (left limits), from the delayed interval's data."""
     u = [c.load(L_D + 3), c.load(L_D + NC + 3)]
+    du = [c.builder.fdiv(c.load(L_D + 4), h), c.builder.fdiv(c.load(L_D + NC + 4), h)]
+    return u, du
+
+
+def _emit_guards(c, xn, u):
+    """The three guards and their slopes at the step's end (rows L_GE); the third is wl: its value wl'' (which
+    takes the inputs ``u`` too), its slope wl'."""
     for g in range(3):
         ge = c.load(L_G0 + g)
         if g == 2:
@@ -1487,16 +1493,13 @@ def _emit_guards(c, xn):
         c.store(L_GE + 2 * g + 1, gd)
 
 
-def _emit_signal(c, xn, sig, h):
+def _emit_signal(c, xn, u, du, sig, h):
     """Signal ``sig``'s register entry at the step's end (rows L_REG + 3 sig: value, slope times h, curvature
     times h^2) from the end state alone: the slope ``C x' = CA xn + CB u + Cc`` and the curvature
     ``CA x' + CB u' = CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the quiet step
-    never forms ``x'`` (``u``, ``u'``: the inputs and their slopes at the end, from the delayed interval's
-    data)."""
+    never forms ``x'`` (``u``, ``du``: the inputs and their slopes at the end, :func:`_end_inputs_code`)."""
     b = c.builder
     o = L_SIG + sig * SIG_ROWS
-    u = [c.load(L_D + 3), c.load(L_D + NC + 3)]
-    du = [b.fdiv(c.load(L_D + 4), h), b.fdiv(c.load(L_D + NC + 4), h)]
     v = _dot_rows(c, c.load(o + SG_D), [o + SG_C + j for j in range(NX)], xn)
     f = _dot_rows(c, c.load(o + SG_CC), [o + SG_CB, o + SG_CB + 1], u)
     f = _dot_rows(c, f, [o + SG_CA + j for j in range(NX)], xn)
@@ -1518,9 +1521,10 @@ def _quiet_rows(typingctx, F, h, has_b, lanes):
             c = _LaneCode(context, builder, sig.args[0], args[0], W, off)
             hv = c.splat(args[1])
             xn = _emit_map(c, with_b)
-            _emit_guards(c, xn)
+            u, du = _end_inputs_code(c, hv)
+            _emit_guards(c, xn, u)
             for s in range(2 if with_b else 1):
-                _emit_signal(c, xn, s, hv)
+                _emit_signal(c, xn, u, du, s, hv)
 
     def codegen(context, builder, sig, args):
         with builder.if_else(args[2]) as (with_b, without_b):
