@@ -20,7 +20,8 @@ and 40 gain sets within +-30 % of them):
    arguments, the same ten taken from a NamedTuple, one 2-D array holding
    them, and the NamedTuple again in a function compiled without numba's
    memory manager (``_nrt=False``, as the kernel is): the reference counts that
-   made a full step cost 3.5 us instead of 2.0 us.
+   made a full step cost 3.5 us instead of 2.0 us; and the NamedTuple passed
+   by reference (``kernel.by_ref``), as the kernel's full step takes it.
 
 Writes ``bench/results/kernel.csv`` and prints a Markdown table.
 """
@@ -194,6 +195,21 @@ def _calls_tuple_free(t, n):
     return s
 
 
+@jit_free
+def _body_ref_free(ref, k):
+    t = kernel.deref(ref)
+    return _body_args_free(t.a0, t.a1, t.a2, t.a3, t.a4, t.a5, t.a6, t.a7, t.a8, t.a9, k)
+
+
+@jit_free
+def _calls_ref_free(t, n):
+    ref = kernel.by_ref(t)  # once, before the loop (as kernel.run_block)
+    s = 0.0
+    for k in range(n):
+        s += _body_ref_free(ref, k)
+    return s
+
+
 @jit
 def _calls_one(a, n):
     s = 0.0
@@ -209,7 +225,9 @@ def call_overhead():
     rows = []
     for what, fn, arg in (("ten arrays as arguments", _calls_args, t), ("ten arrays in a NamedTuple", _calls_tuple, t),
                           ("one 2-D array", _calls_one, a),
-                          ("ten arrays in a NamedTuple, without numba's memory manager", _calls_tuple_free, t)):
+                          ("ten arrays in a NamedTuple, without numba's memory manager", _calls_tuple_free, t),
+                          ("the NamedTuple by reference (kernel.by_ref), without numba's memory manager",
+                           _calls_ref_free, t)):
         fn(arg, 10)
         dt, _, _ = timeit(lambda fn=fn, arg=arg: fn(arg, N_CALLS * 5), repeat=3)
         rows.append({"what": f"call of a compiled function, {what}", "value": dt / (N_CALLS * 5) * 1e9, "unit": "ns"})

@@ -17,7 +17,9 @@ The kernel is compiled without numba's memory manager (``_nrt=False``; only
 structure, or that was passed under a condition, cost an atomic reference
 count, and a full step touches about 60 arrays (measured: 3.5 us a full step
 with them, 2.0 us without; ``bench/bench_kernel.py``). So the pieces may take
-the structures freely.
+the structures freely. The pieces are inlined; the two functions of a full
+step that are compiled on their own take the structures by reference
+(:func:`by_ref`, :func:`deref`): numba would copy their arrays at every call.
 
 :func:`run_population` runs the gain sets in blocks of ``W_BLOCK`` = 8 in lock
 step (:func:`run_block`; the rest one by one, as blocks of one), one grid step
@@ -127,6 +129,43 @@ def _copy_vector(typingctx, dst, doff, src, soff, width):
         return context.get_dummy_value()
 
     return types.void(dst, doff, src, soff, width), codegen
+
+
+@intrinsic
+def by_ref(typingctx, val):
+    """A pointer to a copy of the structure ``val`` in the calling function's frame, for :func:`deref`.
+
+    numba passes a NamedTuple by value, seven to eleven machine words for each
+    of its arrays: a full step's structures (the maps, the gain sets' rows, the
+    lanes, the record) are some 600 words a call, copied onto the stack at
+    every call of a function compiled on its own (measured: about 0.2 us of a
+    full step's 1.24 us for each of its two calls). A pointer is one word.
+
+    The pointer is valid until the calling function returns, and the
+    structure must not change while it is used (its arrays' contents may):
+    take it once, before the loops (:func:`run_block`).
+    """
+    def codegen(context, builder, sig, args):
+        ptr = cgutils.alloca_once_value(builder, args[0])
+        return builder.bitcast(ptr, context.get_value_type(sig.return_type))
+
+    return types.CPointer(val)(val), codegen
+
+
+@intrinsic
+def deref(typingctx, ref):
+    """The structure that ``ref`` (from :func:`by_ref`) points to.
+
+    The load is marked invariant (the structure does not change while it is
+    used), so LLVM loads each field where it is used, and only the fields used.
+    """
+    def codegen(context, builder, sig, args):
+        ptr = builder.bitcast(args[0], context.get_value_type(sig.return_type).as_pointer())
+        val = builder.load(ptr)
+        val.set_metadata("invariant.load", builder.module.add_metadata([]))
+        return val
+
+    return ref.dtype(ref), codegen
 
 
 VEC = 4  # lanes in one SIMD vector of a block's rows (AVX2: four doubles), for the copies and the emitted code
@@ -1186,11 +1225,15 @@ def right_limit_entry(k, m, jb, R):
 
 
 @jit
-def full_step(M, S, C, lane, acc, rec, k, ja, jb, w):
-    """Step k with everything a step may hold: the slow step, right limits, the load step, any metric piece.
+def full_step(M_ref, S_ref, Rw_ref, i, L_ref, l, acc, rec_ref, k, ja, jb, w):
+    """Step k of gain set i on lane l with everything a step may hold: the slow step, right limits, the load
+    step, any metric piece. The structures come by reference (:func:`by_ref`).
 
     Returns False once the state has diverged.
     """
+    M, S, rec = deref(M_ref), deref(S_ref), deref(rec_ref)
+    C = gain_rows(deref(Rw_ref), i)
+    lane = lane_view(deref(L_ref), l)
     Phi, GamH, aff, A, B, c, G, g0, ng = M.Phi, M.GamH, M.aff, M.A, M.B, M.c, M.G, M.g0, M.ng
     x, xn, xd, xdR, xdd, ue, ra, rb, ist, fst = lane.x, lane.xn, lane.xd, lane.xdR, lane.xdd, lane.ue, lane.ra, \
         lane.rb, lane.ist, lane.fst
@@ -1775,15 +1818,18 @@ def lane_unfold(F, W, l, acc, fst):
 
 
 @jit
-def lane_full_step(M, S, Rw, i, lane, F, reg, W, l, acc, rec, k, ja, jb, jr, w):
+def lane_full_step(M_ref, S_ref, Rw_ref, i, L_ref, F, reg, W, l, acc, rec_ref, k, ja, jb, jr, w):
     """Lane l's step k as the scalar :func:`full_step`, on its own registers (entries ``ja``, ``jb``, ``jr`` from
     the block's ``reg``, entry ``w`` back); its end state, rows and guards back into F.
 
     Returns False once the state has diverged. Compiled on its own, not inlined
     into :func:`run_block`: it is rare, and inlined into both block widths it
-    doubled the kernel's compile time.
+    doubled the kernel's compile time. So it and :func:`full_step` take the
+    structures by reference (:func:`by_ref`), not their arrays by value.
     """
-    C = gain_rows(Rw, i)
+    M, S = deref(M_ref), deref(S_ref)
+    C = gain_rows(deref(Rw_ref), i)
+    lane = lane_view(deref(L_ref), l)
     ist = lane.ist
     s = ist[S_MODE]
     lane_load_entries(reg, W, l, lane.ra, lane.rb, (ja, jb, jr))
@@ -1793,7 +1839,7 @@ def lane_full_step(M, S, Rw, i, lane, F, reg, W, l, acc, rec, k, ja, jb, jr, w):
     if F[L_STALE * W + l] != 0.0:  # quiet steps keep no slope: the one right of this step's start, for the full step
         _deriv(M.A, M.B, M.c, s, lane.x, lane.ra[ja, RV], lane.rb[ja, RV], lane.xdR)
         F[L_STALE * W + l] = 0.0
-    live = full_step(M, S, C, lane, acc, rec, k, ja, jb, w)
+    live = full_step(M_ref, S_ref, Rw_ref, i, L_ref, l, acc, rec_ref, k, ja, jb, w)
     lane_store_entries(reg, W, l, lane.ra, lane.rb, (w,))
     lane_unfold(F, W, l, acc, lane.fst)
     if ist[S_MODE] != s:
@@ -1873,6 +1919,7 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
     k_end = S.n_steps - 1  # the last step may end before a whole step: always a full one
     R = m + 2
     keep = W == 1 and rec.t.shape[0] > 0
+    M_ref, S_ref, Rw_ref, L_ref, rec_ref = by_ref(M), by_ref(S), by_ref(Rw), by_ref(L), by_ref(rec)
     for l in range(W):
         # an idle lane idles on a live one's rows, and is skipped as a diverged lane is
         lane_start(M, S, gain_rows(Rw, i0 + min(l, n_live - 1)), lane_view(L, l), F, reg, Wr, l,
@@ -1908,7 +1955,8 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
             elif F[L_LIVE * W + l] != 0.0:
                 if W == 1 and npend > 0:  # the full step folds the metric rows: the pending pieces first
                     npend = flush_pieces(F, B.pend, npend, acc[i0], L.fst[0], r0)
-                lane_full_step(M, S, Rw, i0 + l, lane_view(L, l), F, reg, Wr, l, acc[i0 + l], rec, k, ja_k, jb, jr, w)
+                lane_full_step(M_ref, S_ref, Rw_ref, i0 + l, L_ref, F, reg, Wr, l, acc[i0 + l], rec_ref, k, ja_k,
+                               jb, jr, w)
         if W > 1:
             lanes_metric(F, t1, r0, lanes)
             for l in range(W):
