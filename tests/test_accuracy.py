@@ -6,6 +6,7 @@ stable, for the paper's gains and a few others, ITAE, IAE, ISE and ITSE within
 settling times within 1e-5 s, and the same number of mode switches.
 """
 
+import dataclasses
 import math
 import os
 import sys
@@ -163,3 +164,28 @@ def test_limit_cycling_response_meets_the_contract(name):
     for k in INTEGRALS:
         assert r.metrics[k] == pytest.approx(o.metrics[k], rel=1e-6), k
     assert r.metrics["overshoot_pct"] == pytest.approx(o.metrics["overshoot_pct"], abs=1e-4)
+
+
+# A lightly damped loop without backlash, within the GA's region (Table 3's gains +-30 %): its response still
+# rings at 5 s, and the delayed signals' quintic Hermite pieces carry an error of order (omega h)^6 into the
+# integrals. At the model's step of 1 ms, ITAE is 5.5e-6 off the oracle and ITSE 7.4e-6 (the contract is 1e-6;
+# `feedback` with these gains: ITAE 3.3e-6); halving the step divides the error by 64. A known miss of the
+# default step, measured (README, Accuracy and speed): over 1000 other gain sets of the region, against the
+# engine at h / 4, 3 of 759 stable `parallel` loops without backlash miss the contract (worst 1.5e-6); the
+# worst of `feedback` 9.3e-7, of `pi` (h = 1.5 ms) 2.0e-7; with backlash (the play damps the ringing) 2.1e-7.
+LIGHTLY_DAMPED = (42.409807712495805, 118.39181046969296, 4.190195885862029, 0.6035249478210079)
+
+
+@pytest.mark.slow
+def test_a_lightly_damped_loop_converges_at_the_sixth_order():
+    o = simulate_oracle(MODEL.plant.as_dict(), "parallel", LIGHTLY_DAMPED, "none", 0.0, 5.0,
+                        max_step=MODEL.plant.Td)
+    assert not o.metrics["settled"]
+    h = MODEL.numerics.step("parallel")
+    err = []
+    for step in (h, h / 2):
+        model = dataclasses.replace(MODEL, numerics=dataclasses.replace(MODEL.numerics, h=step))
+        r = study.simulate(model, "parallel", LIGHTLY_DAMPED, "none")
+        err.append(abs(r.metrics["itae"] - o.metrics["itae"]) / o.metrics["itae"])
+    assert 32 < err[0] / err[1] < 128  # 2^6
+    assert err[1] < 1e-6
