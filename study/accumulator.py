@@ -263,6 +263,8 @@ def add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0):
     r2 = _refine_critical(r2, y0, y1, m0, m1, p0, p1)
     if r2 <= r1:
         r2 = 2.0
+    if r1 < 1.0 and _add_turns(acc, t0, H, r1, r2, y0, y1, m0, m1, p0, p1, r0):
+        return
     if r1 >= 1.0:
         _piece(acc, t0, H, 0.0, 1.0, y0, y1, m0, m1, p0, p1, r0)
     elif r2 >= 1.0:
@@ -272,6 +274,42 @@ def add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0):
         _piece(acc, t0, H, 0.0, r1, y0, y1, m0, m1, p0, p1, r0)
         _piece(acc, t0, H, r1, r2, y0, y1, m0, m1, p0, p1, r0)
         _piece(acc, t0, H, r2, 1.0, y0, y1, m0, m1, p0, p1, r0)
+
+
+@jit
+def _add_turns(acc, t0, H, r1, r2, y0, y1, m0, m1, p0, p1, r0):
+    """A piece that turns at ``r1`` (and ``r2``; 2.0: none) and crosses no level: the extremes at its turns,
+    as :func:`_piece` on its monotone parts would give them, and its integrals over the whole piece, as a quiet
+    piece's (the error keeps its sign: the integrand is smooth). Returns False, adding nothing, where a level
+    lies within the piece.
+
+    Nothing to locate, so one quadrature instead of one a monotone part (the
+    response's turns on its way up, about 180 pieces of 3333 without backlash).
+    """
+    band = BAND * r0
+    lo = RISE_LO * r0
+    hi = RISE_HI * r0
+    ya = herm5(0.0, y0, y1, m0, m1, p0, p1)
+    y_1 = herm5(r1, y0, y1, m0, m1, p0, p1)
+    y_2 = herm5(r2, y0, y1, m0, m1, p0, p1) if r2 < 1.0 else ya
+    yb = herm5(1.0, y0, y1, m0, m1, p0, p1)
+    # the tests of _piece at every part's ends, the same on each: no root to find
+    for y in (y_1, y_2, yb):
+        if ((r0 - y > 0.0) != (r0 - ya > 0.0) or (r0 - y < 0.0) != (r0 - ya < 0.0)
+                or (abs(r0 - y) > band) != (abs(r0 - ya) > band) or (y < lo) != (ya < lo) or (y < hi) != (ya < hi)):
+            return False
+    for r, y in ((r1, y_1), (r2, y_2), (1.0, yb)):
+        if r <= 1.0:
+            if y > acc[I_WMAX]:
+                acc[I_WMAX] = y
+                acc[I_TPEAK] = t0 + r * H
+            if y < acc[I_WMIN]:
+                acc[I_WMIN] = y
+                acc[I_TMIN] = t0 + r * H
+    if abs(r0 - yb) > band:
+        acc[I_TLAST] = t0 + H
+    _add_terms(acc, quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0))
+    return True
 
 
 @jit

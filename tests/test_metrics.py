@@ -126,3 +126,53 @@ def test_quintic_pieces_converge_as_h6_where_cubic_ones_converge_as_h4():
 def second_order_value(zeta, wn, tt):
     wd = wn * math.sqrt(1 - zeta**2)
     return 1 - math.exp(-zeta * wn * tt) / math.sqrt(1 - zeta**2) * math.sin(wd * tt + math.acos(zeta))
+
+
+
+
+W_RIPPLE = 2 * math.pi * 40  # rad/s
+
+
+@pytest.mark.parametrize("A,v,phase", [(0.01, 0.0, 0.0), (-0.01, 0.0, 0.0), (0.01, 2.0, math.asin(0.8))])
+def test_a_piece_that_turns_and_crosses_no_level(A, v, phase):
+    """One quintic piece of wl through the values, slopes and curvatures of a ripple ``0.5 + v t + A cos(w (t -
+    tc))`` that turns in the piece's middle (a peak, a dip, the peak of a rising ripple), every level of SPEC
+    section 7 outside its values (accumulator._add_turns): its extremes at its turn and its end (its start
+    belongs to the piece before), its integrals those of the curve itself."""
+    from scipy.integrate import quad
+    from scipy.optimize import minimize_scalar
+
+    from study import accumulator as ac
+
+    r0, t0, H, w = 1.0, 0.3, 0.0015, W_RIPPLE
+    t1 = t0 + H
+    tc = t0 + 0.5 * H - phase / w  # where v = A w sin(w (t - tc)): the turn
+
+    def f(t, d=0):
+        return (0.5 + v * t if d == 0 else v if d == 1 else 0.0) + A * w**d * math.cos(w * (t - tc) + d * math.pi / 2)
+
+    acc = np.zeros(ac.N_ACC)
+    ac.acc_init(acc)
+    acc[ac.I_WMIN] = np.inf  # the minimum is tracked from a load step on (mark_load_step)
+    ac.accumulate(acc, t0, t1, f(t0), f(t1), f(t0, 1), f(t1, 1), f(t0, 2), f(t1, 2), r0)
+    y0, y1, m0, m1 = f(t0), f(t1), H * f(t0, 1), H * f(t1, 1)
+    p0, p1 = ac.bump(y0, y1, m0, m1, H * H * f(t0, 2), H * H * f(t1, 2))
+
+    def y(s):
+        return ac.herm5(s, y0, y1, m0, m1, p0, p1)
+
+    s = np.linspace(0.0, 1.0, 2001)
+    ys = np.array([y(v) for v in s])
+    turns = np.nonzero(np.diff(np.sign(np.diff(ys))))[0] + 1
+    assert len(turns) == 1 and 0.3 < s[turns[0]] < 0.7
+    values = [y(1.0)]
+    for i in turns:
+        sign = -1.0 if ys[i] > ys[i - 1] else 1.0  # a maximum, or a minimum
+        best = minimize_scalar(lambda v, sign=sign: sign * y(v), bounds=(s[i - 1], s[i + 1]), method="bounded",
+                               options={"xatol": 1e-12})
+        values.append(y(best.x))
+    assert acc[ac.I_WMAX] == pytest.approx(max(values), abs=1e-14)
+    assert acc[ac.I_WMIN] == pytest.approx(min(values), abs=1e-14)
+    for slot, g in ((ac.I_ITAE, lambda v: (t0 + v * H) * abs(r0 - y(v))), (ac.I_IAE, lambda v: abs(r0 - y(v))),
+                    (ac.I_ISE, lambda v: (r0 - y(v)) ** 2), (ac.I_ITSE, lambda v: (t0 + v * H) * (r0 - y(v)) ** 2)):
+        assert acc[slot] == pytest.approx(H * quad(g, 0.0, 1.0, epsabs=0, epsrel=1e-13)[0], rel=1e-12)
