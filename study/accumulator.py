@@ -240,15 +240,21 @@ def quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0):
 
 
 @jit_inline
+def _extremes(acc, y, t):
+    """``wl = y`` at time ``t`` into the running peak and the minimum after the load step."""
+    if y > acc[I_WMAX]:
+        acc[I_WMAX] = y
+        acc[I_TPEAK] = t
+    if y < acc[I_WMIN]:
+        acc[I_WMIN] = y
+        acc[I_TMIN] = t
+
+
+@jit_inline
 def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0):
     """A quiet piece (:func:`is_quiet`, ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``) into
     ``acc``."""
-    if y1 > acc[I_WMAX]:
-        acc[I_WMAX] = y1
-        acc[I_TPEAK] = t1
-    if y1 < acc[I_WMIN]:
-        acc[I_WMIN] = y1
-        acc[I_TMIN] = t1
+    _extremes(acc, y1, t1)
     if abs(r0 - y1) > BAND * r0:
         acc[I_TLAST] = t1
     _add_terms(acc, quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0))
@@ -298,14 +304,10 @@ def _add_turns(acc, t0, H, r1, r2, y0, y1, m0, m1, p0, p1, r0):
         if ((r0 - y > 0.0) != (r0 - ya > 0.0) or (r0 - y < 0.0) != (r0 - ya < 0.0)
                 or (abs(r0 - y) > band) != (abs(r0 - ya) > band) or (y < lo) != (ya < lo) or (y < hi) != (ya < hi)):
             return False
-    for r, y in ((r1, y_1), (r2, y_2), (1.0, yb)):
-        if r <= 1.0:
-            if y > acc[I_WMAX]:
-                acc[I_WMAX] = y
-                acc[I_TPEAK] = t0 + r * H
-            if y < acc[I_WMIN]:
-                acc[I_WMIN] = y
-                acc[I_TMIN] = t0 + r * H
+    _extremes(acc, y_1, t0 + r1 * H)
+    if r2 < 1.0:
+        _extremes(acc, y_2, t0 + r2 * H)
+    _extremes(acc, yb, t0 + H)
     if abs(r0 - yb) > band:
         acc[I_TLAST] = t0 + H
     _add_terms(acc, quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0))
@@ -363,12 +365,7 @@ def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, p0, p1, r0):
     band = BAND * r0
     ya = herm5(sa, y0, y1, m0, m1, p0, p1)
     yb = herm5(sb, y0, y1, m0, m1, p0, p1)
-    if yb > acc[I_WMAX]:
-        acc[I_WMAX] = yb
-        acc[I_TPEAK] = t0 + sb * H
-    if yb < acc[I_WMIN]:
-        acc[I_WMIN] = yb
-        acc[I_TMIN] = t0 + sb * H
+    _extremes(acc, yb, t0 + sb * H)
     thr = RISE_LO * r0
     if math.isnan(acc[I_T10]) and ya < thr <= yb:
         acc[I_T10] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1, p0, p1)
