@@ -31,8 +31,11 @@ print("\n".join([o.cert or ""] + args))
 endef
 export PIP_INDEX_TO_UV
 PIP_INSTALL = $(VENV)/bin/pip install --quiet --disable-pip-version-check
-UV_INSTALL = env $${cert:+SSL_CERT_FILE="$$cert"} $(UV) pip install --quiet --python $(PY) "$${uvargs[@]}"
+UV_INSTALL = env $${cert:+SSL_CERT_FILE="$$cert"} $(UV) pip install --quiet --compile-bytecode --python $(PY) "$${uvargs[@]}"
 
+# Bytecode is compiled at the set-up (uv does not by default, and pip's fallback does): where
+# PYTHONDONTWRITEBYTECODE is set, as on this project's CI machine, Python never writes it, and every start
+# compiled the sources of numba, scipy and the package again, 3.7 s of a 4.5-7.5 s `simulate --json` (measured).
 # the set-up is timed like the report's stages (it is the first stage of `make report` on a fresh machine)
 $(STAMP): requirements.lock pyproject.toml
 	@start=$$(date +%s.%N); \
@@ -43,7 +46,7 @@ $(STAMP): requirements.lock pyproject.toml
 		&& $(UV_INSTALL) -r requirements.lock && $(UV_INSTALL) --no-deps -e .; then :; \
 	else echo "[setup] uv unavailable or failed; installing with pip" \
 		&& $(PIP_INSTALL) -r requirements.lock && $(PIP_INSTALL) --no-deps -e .; fi \
-	&& touch $@; rc=$$?; mkdir -p $(dir $(TIMES)); \
+	&& $(PY) -m compileall -q study && touch $@; rc=$$?; mkdir -p $(dir $(TIMES)); \
 	awk -v s=$$start -v e=$$(date +%s.%N) -v id=$(REPORT_RUN_ID) -v rc=$$rc -v t=$$(date -u +%Y-%m-%dT%H:%M:%SZ) \
 		'BEGIN { printf "%s\tsetup\t%.2f\t%d\t%s\n", id, e - s, rc, t }' >> $(TIMES); \
 	echo "[setup] virtualenv $(VENV) from requirements.lock"; exit $$rc

@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
+
+from .jitcache import njit
 
 BAND, RISE_LO, RISE_HI = 0.02, 0.1, 0.9  # SPEC section 7, fractions of r0
 
@@ -53,11 +54,11 @@ GL_B = np.stack([_basis(sv) for sv in GL_S])  # (4 nodes, 6 basis values: y0, m0
 # reassociation lets LLVM overlap the short dot products and vectorise lane loops (deterministic for
 # one build); no finite-math flags, so NaN tests stay valid. error_model "numpy": a division by zero
 # gives inf/NaN (caught as divergence), never an exception.
-jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", _nrt=False)
+jit = njit(fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", _nrt=False)
 # small pieces that the step loops of the engines call: inlined in numba's IR, because a function loaded
 # from numba's cache is object code that LLVM can neither inline nor vectorise through
-jit_inline = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", inline="always",
-                     _nrt=False)
+jit_inline = njit(fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", inline="always",
+                  _nrt=False)
 
 
 @jit_inline

@@ -63,7 +63,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 from llvmlite import ir
 from numba.core import cgutils, types
@@ -96,20 +95,21 @@ from .accumulator import (
     quiet_terms,
 )
 from .discretise import TAYLOR_TOL
+from .jitcache import njit
 
 # reassociation lets LLVM overlap the short dot products (deterministic for one build: a gain set runs the
 # same code alone or in a population, so it gets the same bits); no finite-math flags, so NaN tests stay
 # valid; error_model "numpy": a division by zero gives inf/NaN (caught as divergence), never an exception
-jit = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", _nrt=False)
+jit = njit(fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", _nrt=False)
 # the pieces of a step are inlined in numba's IR: each array argument of a call is passed as seven machine
 # words, and a call of the fast step with its seventeen arrays cost more than the step (measured)
-jit_step = nb.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", inline="always",
-                   _nrt=False)
+jit_step = njit(fastmath={"reassoc", "contract"}, nogil=True, error_model="numpy", inline="always",
+                _nrt=False)
 # allocating the work arrays needs numba's memory manager
-jit_alloc = nb.njit(cache=True)
+jit_alloc = njit()
 # the lanes' loops: contraction (FMA) but no reassociation, so that a lane's sequence of operations is the same
 # at every block width and place (the scalar pieces they call are compiled on their own, as above)
-jit_lanes = nb.njit(cache=True, fastmath={"contract"}, nogil=True, error_model="numpy", _nrt=False)
+jit_lanes = njit(fastmath={"contract"}, nogil=True, error_model="numpy", _nrt=False)
 
 @intrinsic(prefer_literal=True)
 def _copy_vector(typingctx, dst, doff, src, soff, width):
@@ -171,7 +171,7 @@ def deref(typingctx, ref):
 VEC = 4  # lanes in one SIMD vector of a block's rows (AVX2: four doubles), for the copies and the emitted code
 
 
-@nb.njit(cache=True, inline="always", _nrt=False)
+@njit(inline="always", _nrt=False)
 def copy_lanes(dst, doff, src, soff, lanes):
     """``len(lanes)`` consecutive doubles from ``src[soff]`` to ``dst[doff]``: SIMD copies for a block.
 

@@ -13,11 +13,11 @@ import math
 from functools import lru_cache
 from typing import TYPE_CHECKING, NamedTuple
 
-import numba as nb
 import numpy as np
 from scipy.linalg import lapack, matrix_balance
 
 from . import routh
+from .jitcache import njit
 from .plant import controller_rows, mode_matrices, param_vector
 
 if TYPE_CHECKING:  # python-control takes 1.5 s to import: only the functions that build its systems load it
@@ -128,7 +128,7 @@ def _assemble(parts: _LoopParts, Ca: np.ndarray, Cb: np.ndarray | None) -> np.nd
     return out
 
 
-@nb.njit(cache=True, nogil=True)
+@njit(nogil=True)
 def _assemble_into(fixed, B, Bp, Dp, keep, Ca, Cb, with_b, out):
     """``out[q]``: the gain-free entries ``fixed``, then the drive of the plant's states through the delays'
     direct terms ``Dp B (a, b)`` and the delays' inputs ``Bp a``, ``Bp b`` (rows ``Ca[q]``, ``Cb[q]`` on ``keep``)."""

@@ -20,13 +20,14 @@ part < 0``.
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
+
+from .jitcache import njit
 
 SIGMA_REL = 1e-10  # the margin, relative to the balanced matrix's Frobenius norm (about 1.2e-6 rad/s, the paper's loop)
 STABLE, UNDECIDED, UNSTABLE = -1, 0, 1
 
-jit = nb.njit(cache=True, nogil=True)
+jit = njit(nogil=True)
 
 
 @jit

@@ -1,0 +1,118 @@
+"""numba's compiler with a cache that follows every source a compiled function depends on.
+
+numba keys a cached function by its own source file only (numba#1833, stated in
+numba's documentation): a kernel cached before an edit of a module it calls
+into (``accumulator``) or takes a constant from (``discretise``) keeps running
+the old code, and a campaign would store that old code's results under the new
+code's hash. So each module compiled here keeps its cache in a folder named
+after a hash of its source and of every module of this package it imports,
+directly or not:
+
+``<base>/backlash-study-<module>-<hash>/``
+
+where ``<base>`` is ``NUMBA_CACHE_DIR`` (``numba.config.CACHE_DIR``) when set,
+else the user's cache folder (``~/.cache/backlash-study`` on Linux), else the
+temporary folder. numba's own choice of folder is restored after each
+decoration, so other numba code in the process is not affected. A changed
+source gets a new folder (the first run compiles again); the folders of older
+versions are pruned to the :data:`KEEP_VERSIONS` used last.
+
+Examples
+--------
+>>> from study.jitcache import njit
+>>> @njit(nogil=True)
+... def twice(x):
+...     return 2.0 * x
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import re
+import shutil
+import tempfile
+from functools import cache
+from pathlib import Path
+
+import numba as nb
+from numba.misc.appdirs import AppDirs
+
+PACKAGE = Path(__file__).resolve().parent
+KEEP_VERSIONS = 4  # cache folders kept per module: this version and the three used before it
+_IMPORT = re.compile(r"^\s*from \.(\w+) import|^\s*from \. import ([\w, ]+)", re.M)
+
+
+def njit(**options):
+    """``numba.njit(cache=True, **options)``, its cache in this version's folder (module docstring)."""
+    def decorate(func):
+        with _cache_dir(cache_folder(func.__module__.rpartition(".")[2])):
+            return nb.njit(cache=True, **options)(func)
+    return decorate
+
+
+@cache
+def source_key(module: str, package: Path = PACKAGE) -> str:
+    """Hash (16 hex digits) of ``module``'s source and of the modules of ``package`` it imports, directly or
+    not (a relative import anywhere in a file counts, even inside a function: a spare one only costs a
+    compile)."""
+    return hashlib.sha256(b"".join(name.encode() + b"\0" + (package / f"{name}.py").read_bytes()
+                                   for name in sorted(_dependencies(module, package)))).hexdigest()[:16]
+
+
+def _dependencies(module: str, package: Path) -> set[str]:
+    seen, todo = set(), [module]
+    while todo:
+        name = todo.pop()
+        if name in seen or not (package / f"{name}.py").is_file():
+            continue
+        seen.add(name)
+        for direct, listed in _IMPORT.findall((package / f"{name}.py").read_text()):
+            todo.extend([direct] if direct else [n.strip() for n in listed.split(",")])
+    return seen
+
+
+@cache
+def cache_folder(module: str) -> str:
+    """The folder that holds ``module``'s compiled functions for this version of its sources (created)."""
+    name = f"backlash-study-{module}-{source_key(module)}"
+    for base in _bases():
+        folder = os.path.join(base, name)
+        try:
+            created = not os.path.isdir(folder)
+            os.makedirs(folder, exist_ok=True)
+            os.utime(folder)  # marks it used, for the pruning
+        except OSError:
+            continue
+        if os.access(folder, os.W_OK):
+            if created:
+                _prune(base, f"backlash-study-{module}-", keep=name)
+            return folder
+    raise OSError(f"no writable folder for numba's cache (tried {', '.join(_bases())}); set NUMBA_CACHE_DIR")
+
+
+def _bases() -> list[str]:
+    chosen = [nb.config.CACHE_DIR] if nb.config.CACHE_DIR else []
+    return chosen + [AppDirs("backlash-study", appauthor=False).user_cache_dir,
+                     os.path.join(tempfile.gettempdir(), f"backlash-study-{os.getuid() if hasattr(os, 'getuid') else 0}")]
+
+
+def _prune(base: str, prefix: str, keep: str) -> None:
+    """Remove the folders of older versions of one module but the ``KEEP_VERSIONS - 1`` used last."""
+    with contextlib.suppress(OSError):
+        old = [e for e in os.scandir(base) if e.name.startswith(prefix) and e.name != keep and e.is_dir()]
+        old.sort(key=lambda e: e.stat().st_mtime, reverse=True)
+        for entry in old[KEEP_VERSIONS - 1:]:
+            shutil.rmtree(entry.path, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _cache_dir(folder: str):
+    """numba's cache folder set to ``folder`` while a function is decorated (its cache locator is chosen then)."""
+    before = nb.config.CACHE_DIR
+    nb.config.CACHE_DIR = folder
+    try:
+        yield
+    finally:
+        nb.config.CACHE_DIR = before
