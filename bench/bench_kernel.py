@@ -21,7 +21,12 @@ and 40 gain sets within +-30 % of them):
    them, and the NamedTuple again in a function compiled without numba's
    memory manager (``_nrt=False``, as the kernel is): the reference counts that
    made a full step cost 3.5 us instead of 2.0 us; and the NamedTuple passed
-   by reference (``kernel.by_ref``), as the kernel's full step takes it.
+   by reference (``kernel.by_ref``), as the kernel's full step takes it;
+5. two pieces of a block's quiet step alone, on the rows a population of 40
+   left in its block: the quiet test (``kernel.lanes_quiet``) and the metric
+   piece (``kernel.lanes_metric``), per block step and per lane. The two are
+   not idempotent (the metric moves each piece's start) or too small to be
+   timed by running them twice inside the kernel.
 
 Writes ``bench/results/kernel.csv`` and prints a Markdown table.
 """
@@ -218,6 +223,49 @@ def _calls_one(a, n):
     return s
 
 
+lanes_jit = nb.njit(fastmath={"contract"}, error_model="numpy", _nrt=False)  # as kernel.run_block (jit_lanes)
+
+
+@lanes_jit
+def _quiet_loop(F, h, bound, n, lanes):
+    s = 0.0
+    for k in range(n):
+        kernel.lanes_quiet(F, 5, k, 4, h, bound, True, lanes)
+        s += F[kernel.L_Q * len(lanes)]
+    return s
+
+
+@lanes_jit
+def _metric_loop(F, t1, h, r0, n, lanes):
+    s = 0.0
+    for k in range(n):
+        kernel.lanes_metric(F, t1 + (k + 1) * h, r0, lanes)
+        s += F[kernel.L_SPLIT * len(lanes)]
+    return s
+
+
+def quiet_pieces(model, G):
+    """ns per block step (and per lane) of the quiet test and the metric piece, on the rows that a population
+    of ``G`` (pi, physical, blocks of 8) left in its last block."""
+    scenario = Scenario(variant=VARIANT, backlash_model="physical", horizon=HORIZON)
+    M, S, Rw = kernel_inputs(model, scenario, G)
+    block = kernel.new_block(S.m, S.cap, int(M.K.max()))
+    n = G.shape[0]
+    acc, flags, nsw = np.zeros((n, N_ACC)), np.zeros(n, np.int64), np.zeros(n, np.int64)
+    kernel.run_population(M, S, Rw, block, acc, flags, nsw, new_record(0, 0))
+    W = kernel.W_BLOCK
+    F0 = block.F[: kernel.N_LROWS * W].copy()
+    rows = []
+    for what, fn, args in (("the quiet test (lanes_quiet)", _quiet_loop, (S.h, S.bound)),
+                           ("the metric piece (lanes_metric)", _metric_loop, (S.t_end, S.h, S.r0))):
+        F = F0.copy()
+        fn(F, *args, 10, kernel.LANES_BLOCK)
+        t, _, _ = timeit(lambda fn=fn, args=args: fn(F0.copy(), *args, N_CALLS, kernel.LANES_BLOCK), repeat=3)
+        rows += [{"what": f"block of {W}, {what}: a block step", "value": t / N_CALLS * 1e9, "unit": "ns"},
+                 {"what": f"block of {W}, {what}: a lane", "value": t / N_CALLS / W * 1e9, "unit": "ns"}]
+    return rows
+
+
 def call_overhead():
     """ns per call of a compiled function doing ten multiply-adds on ten arrays, by how the arrays come in."""
     t = Ten(*(np.random.default_rng(i).random(4) for i in range(10)))
@@ -261,6 +309,7 @@ def main():
         ]
     rows += slow_pieces(M, model.numerics.step("pi"))
     rows += call_overhead()
+    rows += quiet_pieces(model, G40)
     df = pd.DataFrame(rows)
     study.atomic.atomic_write(ROOT / "bench" / "results" / "kernel.csv", lambda tmp: df.to_csv(tmp, index=False),
                               make_dirs=True)
