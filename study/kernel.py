@@ -235,6 +235,7 @@ class Maps(NamedTuple):
     WLA: np.ndarray  # (S, 6) the curvature of wl from the state: wl'' = WLA x + WLB u + WLc (study.engine)
     WLB: np.ndarray  # (S, 2)
     WLc: np.ndarray  # (S,)
+    slot_rows: np.ndarray  # (S, N_SLOT_ROWS) a lane's rows of each slot, in F's order (slot_rows, load_slot)
 
 
 class Rows(NamedTuple):
@@ -1332,6 +1333,7 @@ def _layout(*sizes):
  L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_WLB, L_SIG, N_LROWS) = _layout(
     NX, NX, 2 * NC, 4, 4, 6, 6, N_FST, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 3 * NX, 3, 3 * NX, 6, 3, 2,
     2 * SIG_ROWS)
+N_SLOT_ROWS = L_SIG - L_PHI  # a lane's rows that depend on its mode slot alone (Maps.slot_rows)
 L_WL2 = L_GE + 4  # the curvature of wl at the step's end: the third guard's value
 L_WL1 = L_GE + 5  # the slope of wl at the step's end: the third guard's slope
 SUM_SLOTS = (I_ITAE, I_IAE, I_ISE, I_ITSE)
@@ -1397,32 +1399,37 @@ def _put_signal(F, W, l, o, s, C, D, CA, CB, Cc, CAA, CAB, CAc):
 
 @jit_step
 def load_slot(F, W, l, M, C, s):
-    """Lane l's rows for mode slot s and its gain set's rows C (at its start and after each switch)."""
-    for i in range(NX):
-        F[(L_AFF + i) * W + l] = M.aff[s, i]
-        for j in range(NX):
-            F[(L_PHI + NX * j + i) * W + l] = M.Phi[s, i, j]
-        for j in range(2 * NC):
-            F[(L_GAM + NX * j + i) * W + l] = M.GamH[s, i, j]
-    for g in range(2):
-        F[(L_G0 + g) * W + l] = M.g0[s, g]
-        F[(L_GC + g) * W + l] = M.Gc[s, g]
-        for j in range(NX):
-            F[(L_G + NX * g + j) * W + l] = M.G[s, g, j]
-            F[(L_GA + NX * g + j) * W + l] = M.GA[s, g, j]
-        for q in range(2):
-            F[(L_GB + 2 * g + q) * W + l] = M.GB[s, g, q]
-    # the third guard: wl; its value the curvature (WLA, WLB, WLc), its slope wl's slope (row 1 of A, B, c)
-    F[(L_G0 + 2) * W + l] = M.WLc[s]
-    F[(L_GC + 2) * W + l] = M.c[s, 1]
-    for j in range(NX):
-        F[(L_G + 2 * NX + j) * W + l] = M.WLA[s, j]
-        F[(L_GA + 2 * NX + j) * W + l] = M.A[s, 1, j]
-    for q in range(2):
-        F[(L_GB + 4 + q) * W + l] = M.B[s, 1, q]
-        F[(L_WLB + q) * W + l] = M.WLB[s, q]
+    """Lane l's rows for mode slot s (laid out once by :func:`slot_rows`) and its gain set's rows C (at its
+    start and after each switch)."""
+    for r in range(N_SLOT_ROWS):
+        F[(L_PHI + r) * W + l] = M.slot_rows[s, r]
     _put_signal(F, W, l, L_SIG, s, C.Ca, C.Dar, C.CaA, C.CaB, C.Cac, C.CaAA, C.CaAB, C.CaAc)
     _put_signal(F, W, l, L_SIG + SIG_ROWS, s, C.Cb, C.Dbr, C.CbA, C.CbB, C.Cbc, C.CbAA, C.CbAB, C.CbAc)
+
+
+def slot_rows(Phi, GamH, aff, A, B, c, G, g0, GA, GB, Gc, WLA, WLB, WLc) -> np.ndarray:
+    """Every mode slot's rows of a lane, rows ``L_PHI`` to ``L_SIG`` of F for a block of one: its slot's map
+    (Phi and GamH column by column, aff) and guards (G, g0, GA, GB, Gc; the third guard is wl, its value wl''
+    from WLA, WLc and the inputs' rows WLB, its slope from row 1 of A, B, c). Laid out once per plant, so that
+    :func:`load_slot` copies a slot's rows in one loop at each switch (seven loops over the maps took 0.27 us a
+    switch, `README`)."""
+    n_slots = Phi.shape[0]
+    R = np.empty((n_slots, N_SLOT_ROWS))
+
+    def put(row, values):
+        values = values.reshape(n_slots, -1)
+        R[:, row - L_PHI:row - L_PHI + values.shape[1]] = values
+
+    put(L_PHI, Phi.transpose(0, 2, 1))  # row L_PHI + NX j + i: Phi[i, j]
+    put(L_GAM, GamH.transpose(0, 2, 1))
+    put(L_AFF, aff)
+    put(L_G, np.concatenate([G[:, :2, :], WLA[:, None, :]], axis=1))  # row L_G + NX g + j: guard g's G[g, j]
+    put(L_G0, np.stack([g0[:, 0], g0[:, 1], WLc], axis=1))
+    put(L_GA, np.concatenate([GA[:, :2, :], A[:, 1:2, :]], axis=1))
+    put(L_GB, np.concatenate([GB[:, :2, :], B[:, 1:2, :]], axis=1))
+    put(L_GC, np.stack([Gc[:, 0], Gc[:, 1], c[:, 1]], axis=1))
+    put(L_WLB, WLB)
+    return R
 
 
 @jit_step

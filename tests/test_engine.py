@@ -207,3 +207,32 @@ def test_the_emitted_quiet_step_computes_the_map_guards_and_register_entries(W, 
                *range(k.L_REG, k.L_REG + (6 if has_b else 3))}
     kept = [r for r in range(k.N_LROWS) if r not in written]
     np.testing.assert_array_equal(R[kept], before.reshape(-1, W)[kept])
+
+
+@pytest.mark.parametrize("variant", ["pi", "parallel"])
+def test_a_slots_rows_are_its_maps_and_guards_in_the_lanes_layout(variant):
+    # load_slot copies kernel.slot_rows' rows of the new slot into a lane at each switch: they must be the rows the
+    # emitted quiet step reads (the layout of _quiet_rows_reference), for every slot, the loaded ones included
+    from study import engine
+    from study import kernel as k
+
+    model = study.load_model()
+    sc = study.Scenario.from_model(model, variant=variant, backlash_model="physical", horizon=3.0, load_step_nm=2.0)
+    _p, D, M, _T, _S = engine._setup(model, sc)
+    assert M.slot_rows.shape == (D.Phi.shape[0], k.N_SLOT_ROWS) and D.Phi.shape[0] == 6
+    NX, NC = k.NX, k.NC
+    for s in range(D.Phi.shape[0]):
+        R = np.full(k.N_LROWS, np.nan)
+        R[k.L_PHI:k.L_SIG] = M.slot_rows[s]
+        np.testing.assert_array_equal(R[k.L_PHI:k.L_PHI + NX * NX].reshape(NX, NX).T, D.Phi[s])  # column by column
+        np.testing.assert_array_equal(R[k.L_GAM:k.L_GAM + NX * 2 * NC].reshape(2 * NC, NX).T, D.GamH[s])
+        np.testing.assert_array_equal(R[k.L_AFF:k.L_AFF + NX], D.aff[s])
+        guards = [(D.G[s, g], D.g0[s, g], M.GA[s, g], M.GB[s, g], M.Gc[s, g]) for g in range(2)]
+        guards.append((M.WLA[s], M.WLc[s], D.A[s, 1], D.B[s, 1], D.c[s, 1]))  # the third: wl's curvature and slope
+        for g, (G, g0, GA, GB, Gc) in enumerate(guards):
+            np.testing.assert_array_equal(R[k.L_G + NX * g:k.L_G + NX * (g + 1)], G)
+            np.testing.assert_array_equal(R[[k.L_G0 + g, k.L_GC + g]], [g0, Gc])
+            np.testing.assert_array_equal(R[k.L_GA + NX * g:k.L_GA + NX * (g + 1)], GA)
+            np.testing.assert_array_equal(R[k.L_GB + 2 * g:k.L_GB + 2 * g + 2], GB)
+        np.testing.assert_array_equal(R[k.L_WLB:k.L_WLB + 2], M.WLB[s])
+
