@@ -49,7 +49,7 @@ from bench_simulate import FLOPS_PER_STEP, HORIZON, VARIANT, timeit  # noqa: E40
 import study  # noqa: E402
 from study import kernel  # noqa: E402
 from study.accumulator import N_ACC  # noqa: E402
-from study.engine import kernel_inputs, new_record  # noqa: E402
+from study.engine import kernel_inputs, new_record, use_cached_kernel  # noqa: E402
 from study.scenario import Scenario  # noqa: E402
 
 jit = nb.njit(fastmath={"reassoc", "contract"}, error_model="numpy")
@@ -283,6 +283,7 @@ def call_overhead():
 
 
 def main():
+    use_cached_kernel()  # the kernel is run directly below: the code the engine runs, from numba's cache
     model = study.load_model()
     gains = np.array(model.published_gains)
     G40 = gains * np.random.default_rng(2024).uniform(0.7, 1.3, (40, 4))

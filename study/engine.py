@@ -19,8 +19,11 @@ casadi    the cross-check: CasADi's integrator with zero-crossing events,
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import subprocess
+import sys
 import threading
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -199,6 +202,7 @@ class ExactEngine:
         flags = np.zeros(n, np.int64)
         nsw = np.zeros(n, np.int64)
         block = _block(S, M)
+        use_cached_kernel()
         kernel.run_population(M, S, Rw, block, acc, flags, nsw, NO_RECORD)
         return acc, flags, nsw
 
@@ -207,6 +211,7 @@ class ExactEngine:
         """One gain set (4,), with its trajectory at the grid and at every switch when ``trajectory``."""
         M, S, Rw = kernel_inputs(model, scenario, gains[None, :])
         block = _block(S, M)
+        use_cached_kernel()
         acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
         if not trajectory:
             kernel.run_population(M, S, Rw, block, acc, flags, nsw, NO_RECORD)
@@ -233,10 +238,83 @@ def kernel_is_cached() -> bool | None:
     about 1.5 min on a 2-core machine); None where numba's cache index cannot be found (a numba of other
     internals)."""
     try:
-        index = kernel.run_population._cache._cache_file._index_path
+        load_index = kernel.run_population._cache._cache_file._load_index
     except AttributeError:
         return None
-    return os.path.exists(index)
+    return bool(load_index())  # empty where there is none, or it is stale (its source's time stamp has moved)
+
+
+# The kernel's code, freshly compiled, and the same code loaded from numba's cache can differ in the last bits:
+# measured (2026-12-22), one gain set in 387 (feedback, physical backlash, within +-30 % of Table 3) had its
+# integrals 7e-16 apart, from the polynomial root search (kernel._poly_root and the functions it calls),
+# compiled as separate libraries and linked into the full step. So that a result never depends on whether
+# its process compiled the kernel or found it cached (a fresh clone's first run, a campaign's workers), a
+# process that does not find it cached compiles it in a child and then loads it, as every later process does.
+_kernel_loaded = False
+_kernel_lock = threading.Lock()
+
+
+def use_cached_kernel() -> None:
+    """Before this process first runs the kernel: compile it into numba's cache in a child process if the cache
+    lacks it (one process at a time, by a lock file in the cache), so that this process loads it from there.
+    The engines call it; code that runs ``kernel.run_population`` directly (the bench, tests) calls it first."""
+    global _kernel_loaded
+    if _kernel_loaded:
+        return
+    with _kernel_lock:
+        if not _kernel_loaded:
+            if kernel_is_cached() is False:
+                with _cache_lock():
+                    if kernel_is_cached() is False:
+                        _compile_in_child()
+            _kernel_loaded = True
+
+
+@contextlib.contextmanager
+def _cache_lock():
+    try:
+        import fcntl
+
+        from .jitcache import cache_folder
+
+        f = open(os.path.join(cache_folder("kernel"), "compile.lock"), "a")
+    except (ImportError, OSError):  # no locks here (Windows) or no folder: each process compiles its own
+        yield
+        return
+    with f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        yield
+
+
+def _compile_in_child() -> None:
+    """Run :func:`compile_kernel` in a child Python (the package from where this one imported it); a child that
+    fails leaves the compile to this process, as before."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    subprocess.run([sys.executable, "-c", "from study.engine import compile_kernel; compile_kernel()"], env=env,
+                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False)
+
+
+def compile_kernel() -> None:
+    """Compile the exact engine's kernel into numba's cache: one short run of the paper's model compiles every
+    piece (both block widths; every scenario and model passes the same argument types). Exits with its parent."""
+    global _kernel_loaded
+    _kernel_loaded = True  # this process compiles: no child of its own
+    parent = os.getppid()
+
+    def orphaned():  # the parent killed: no compile left running behind it
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            threading.Event().wait(0.5)
+
+    threading.Thread(target=orphaned, daemon=True).start()
+    from .model_spec import load_model
+    from .scenario import Scenario
+
+    model = load_model()
+    scenario = Scenario.from_model(model, variant="pi", backlash_model="physical", horizon=0.05)
+    ExactEngine.run_many(model, scenario, np.array([model.published_gains]))
 
 
 _blocks = threading.local()  # one kernel.Block per thread: the kernel runs without the GIL

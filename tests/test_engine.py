@@ -1,6 +1,7 @@
 """Properties of the exact engine that need no oracle."""
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -134,10 +135,11 @@ def test_a_switchs_echo_is_not_a_slow_step_where_its_own_echo_needs_none(model, 
     results against the oracle."""
     from study import kernel
     from study.accumulator import N_ACC
-    from study.engine import kernel_inputs, new_record
+    from study.engine import kernel_inputs, new_record, use_cached_kernel
 
     scenario = study.Scenario(variant=variant, backlash_model="physical", horizon=5.0)
     M, S, Rw = kernel_inputs(model, scenario, np.array([gains]))
+    use_cached_kernel()  # the kernel run directly, as the engine runs it (the cached code)
     block = kernel.new_block(S.m, S.cap, int(M.K.max()))
     acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
     kernel.run_population(M, S, Rw, block, acc, flags, nsw, new_record(0, 0))
@@ -236,3 +238,39 @@ def test_a_slots_rows_are_its_maps_and_guards_in_the_lanes_layout(variant):
             np.testing.assert_array_equal(R[k.L_GB + 2 * g:k.L_GB + 2 * g + 2], GB)
         np.testing.assert_array_equal(R[k.L_WLB:k.L_WLB + 2], M.WLB[s])
 
+
+_BITS_CODE = """
+import sys
+import numpy as np
+import study
+from study.engine import ExactEngine, kernel_is_cached
+model = study.load_model()
+G = np.array(model.published_gains) * np.random.default_rng(2024).uniform(0.7, 1.3, size=(16, 4))
+sc = study.Scenario.from_model(model, variant="feedback", backlash_model="physical", horizon=5.0)
+was_cached = kernel_is_cached()
+acc = ExactEngine.run_many(model, sc, G)[0]
+np.save(sys.argv[1], acc)
+print(was_cached, kernel_is_cached())
+"""
+
+
+@pytest.mark.slow
+def test_a_process_that_compiles_the_kernel_gets_the_bits_of_one_that_finds_it_cached(tmp_path):
+    # numba's freshly compiled kernel and the same kernel loaded from its cache differed in the last bits (gain
+    # set 15 of these, 7e-16 relative in its integrals); so a process that does not find the kernel cached
+    # compiles it in a child and loads it (engine.use_cached_kernel). A process with an empty cache must then
+    # give this one's bits (about 1.5 min: the kernel's cold compile)
+    import subprocess
+    import sys
+
+    out = tmp_path / "acc.npy"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    r = subprocess.run([sys.executable, "-c", _BITS_CODE, str(out)], env=env, capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["False", "True"]  # it found no kernel, and ran the cached one
+    fresh = np.load(out)
+    r2 = subprocess.run([sys.executable, "-c", _BITS_CODE, str(tmp_path / "acc2.npy")], env=env, capture_output=True,
+                        text=True, timeout=900)
+    assert r2.stdout.split() == ["True", "True"]
+    np.testing.assert_array_equal(fresh, np.load(tmp_path / "acc2.npy"))
