@@ -25,6 +25,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -303,10 +304,9 @@ def compile_kernel() -> None:
     parent = os.getppid()
 
     def orphaned():  # the parent killed: no compile left running behind it
-        while True:
-            if os.getppid() != parent:
-                os._exit(1)
-            threading.Event().wait(0.5)
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
 
     threading.Thread(target=orphaned, daemon=True).start()
     from .model_spec import load_model

@@ -215,22 +215,22 @@ def test_the_emitted_quiet_step_computes_the_map_guards_and_register_entries(W, 
 def test_a_slots_rows_are_its_maps_and_guards_in_the_lanes_layout(variant):
     # load_slot copies kernel.slot_rows' rows of the new slot into a lane at each switch: they must be the rows the
     # emitted quiet step reads (the layout of _quiet_rows_reference), for every slot, the loaded ones included
-    from study import engine
     from study import kernel as k
+    from study.engine import kernel_inputs
 
     model = study.load_model()
     sc = study.Scenario.from_model(model, variant=variant, backlash_model="physical", horizon=3.0, load_step_nm=2.0)
-    _p, D, M, _T, _S = engine._setup(model, sc)
-    assert M.slot_rows.shape == (D.Phi.shape[0], k.N_SLOT_ROWS) and D.Phi.shape[0] == 6
+    M = kernel_inputs(model, sc, np.array([model.published_gains]))[0]
+    assert M.slot_rows.shape == (M.Phi.shape[0], k.N_SLOT_ROWS) and M.Phi.shape[0] == 6
     NX, NC = k.NX, k.NC
-    for s in range(D.Phi.shape[0]):
+    for s in range(M.Phi.shape[0]):
         R = np.full(k.N_LROWS, np.nan)
         R[k.L_PHI:k.L_SIG] = M.slot_rows[s]
-        np.testing.assert_array_equal(R[k.L_PHI:k.L_PHI + NX * NX].reshape(NX, NX).T, D.Phi[s])  # column by column
-        np.testing.assert_array_equal(R[k.L_GAM:k.L_GAM + NX * 2 * NC].reshape(2 * NC, NX).T, D.GamH[s])
-        np.testing.assert_array_equal(R[k.L_AFF:k.L_AFF + NX], D.aff[s])
-        guards = [(D.G[s, g], D.g0[s, g], M.GA[s, g], M.GB[s, g], M.Gc[s, g]) for g in range(2)]
-        guards.append((M.WLA[s], M.WLc[s], D.A[s, 1], D.B[s, 1], D.c[s, 1]))  # the third: wl's curvature and slope
+        np.testing.assert_array_equal(R[k.L_PHI:k.L_PHI + NX * NX].reshape(NX, NX).T, M.Phi[s])  # column by column
+        np.testing.assert_array_equal(R[k.L_GAM:k.L_GAM + NX * 2 * NC].reshape(2 * NC, NX).T, M.GamH[s])
+        np.testing.assert_array_equal(R[k.L_AFF:k.L_AFF + NX], M.aff[s])
+        guards = [(M.G[s, g], M.g0[s, g], M.GA[s, g], M.GB[s, g], M.Gc[s, g]) for g in range(2)]
+        guards.append((M.WLA[s], M.WLc[s], M.A[s, 1], M.B[s, 1], M.c[s, 1]))  # the third: wl's curvature and slope
         for g, (G, g0, GA, GB, Gc) in enumerate(guards):
             np.testing.assert_array_equal(R[k.L_G + NX * g:k.L_G + NX * (g + 1)], G)
             np.testing.assert_array_equal(R[[k.L_G0 + g, k.L_GC + g]], [g0, Gc])
@@ -256,10 +256,8 @@ print(was_cached, kernel_is_cached())
 
 @pytest.mark.slow
 def test_a_process_that_compiles_the_kernel_gets_the_bits_of_one_that_finds_it_cached(tmp_path):
-    # numba's freshly compiled kernel and the same kernel loaded from its cache differed in the last bits (gain
-    # set 15 of these, 7e-16 relative in its integrals); so a process that does not find the kernel cached
-    # compiles it in a child and loads it (engine.use_cached_kernel). A process with an empty cache must then
-    # give this one's bits (about 1.5 min: the kernel's cold compile)
+    # a fresh compile and a cached load differed in the last bits (gain set 15 of these: engine.use_cached_kernel);
+    # a process on an empty cache must give the bits of one after it (about 1.5 min: the kernel's cold compile)
     import subprocess
     import sys
 
