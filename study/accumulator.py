@@ -15,8 +15,11 @@ integrals by 4-point Gauss-Legendre quadrature (exact for ITAE and IAE of a
 quintic; ISE and ITSE to the quadrature's h^8 term) on pieces split at every
 zero of the error, the first crossings of 10 % and 90 % of ``r0``, the last
 exit from the 2 % band and the peak from the curve's roots and critical
-points (the cubic's, refined on the quintic by Newton steps). :mod:`study.metrics`
-turns an accumulator into the SPEC metrics.
+points (the cubic's, refined on the quintic by Newton steps). A piece with
+nothing to locate is integrated whole: a quiet one (monotone, no level
+between its ends: :func:`is_quiet`) or a calm one (it may turn, but a bound
+on its values holds no level and no new extreme: :func:`is_calm`).
+:mod:`study.metrics` turns an accumulator into the SPEC metrics.
 
 The thresholds of SPEC section 7 are written here once: :data:`BAND` (2 %
 settling band), :data:`RISE_LO` and :data:`RISE_HI` (10 % and 90 %).
@@ -50,6 +53,9 @@ def _basis(sv):
 
 
 GL_B = np.stack([_basis(sv) for sv in GL_S])  # (4 nodes, 6 basis values: y0, m0, y1, m1, then the bump's p0, p1)
+# the largest magnitudes of the basis on [0, 1]: the slopes' s (1-s)^2 and s^2 (1-s), 4/27 (at s = 1/3, 2/3);
+# the bump's s^2 (1-s)^3 and s^3 (1-s)^2, 108/3125 (at s = 2/5, 3/5); the values' two sum to 1 (piece_range)
+SLOPE_BOUND, BUMP_BOUND = 4.0 / 27.0, 108.0 / 3125.0
 
 # reassociation lets LLVM overlap the short dot products and vectorise lane loops (deterministic for
 # one build); no finite-math flags, so NaN tests stay valid. error_model "numpy": a division by zero
@@ -185,6 +191,32 @@ def is_quiet(y0, y1, m0, m1, r0):
 
 
 @jit_inline
+def piece_range(y0, y1, m0, m1, p0, p1):
+    """Bounds ``(lo, hi)`` on the values of a quintic piece (scaled slopes ``m0, m1``, bump ``p0, p1``): its
+    ends' range, widened by the most that the slopes and the bump add inside (:data:`SLOPE_BOUND`,
+    :data:`BUMP_BOUND`) and by the rounding of a value there."""
+    slack = SLOPE_BOUND * (abs(m0) + abs(m1)) + BUMP_BOUND * (abs(p0) + abs(p1)) + 1e-15 * (abs(y0) + abs(y1))
+    return min(y0, y1) - slack, max(y0, y1) + slack
+
+
+@jit_inline
+def is_calm(lo, hi, r0, wmax, wmin):
+    """A piece that may turn, but whose range ``[lo, hi]`` (:func:`piece_range`) holds no level of SPEC
+    section 7 and no new extreme: below the peak so far ``wmax``, above the minimum after the load step
+    ``wmin`` (NaN: not tracked). Nothing to locate, like a quiet piece (:func:`is_quiet`): its integrals are
+    its quadrature (the error keeps its sign), and its turns cannot be extremes.
+
+    The response's ripple: without backlash, about 60 % of the pieces that
+    are not quiet (they turn), and as many with it. Written without branches.
+    """
+    band = BAND * r0
+    calm = (hi < wmax) & (not (lo <= wmin))
+    for level in (r0, r0 - band, r0 + band, RISE_LO * r0, RISE_HI * r0):
+        calm = calm & ((hi < level) | (lo > level))
+    return calm
+
+
+@jit_inline
 def accumulate(acc, t0, t1, y0, y1, dy0, dy1, ddy0, ddy1, r0):
     """Add one quintic Hermite piece of ``wl`` on [t0, t1] to ``acc``: slopes ``dy0, dy1`` (rad/s^2) and
     curvatures ``ddy0, ddy1`` (rad/s^3) at its ends.
@@ -253,8 +285,8 @@ def _extremes(acc, y, t):
 
 @jit_inline
 def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0):
-    """A quiet piece (:func:`is_quiet`, ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``) into
-    ``acc``."""
+    """A quiet or calm piece (:func:`is_quiet`, :func:`is_calm`; ``H = t1 - t0 > 0``, scaled slopes ``m0, m1``,
+    bump ``p0, p1``) into ``acc``."""
     _extremes(acc, y1, t1)
     if abs(r0 - y1) > BAND * r0:
         acc[I_TLAST] = t1
@@ -263,8 +295,12 @@ def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0):
 
 @jit
 def add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0):
-    """A piece that is not quiet (``H > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``): split it into monotone
-    parts."""
+    """A piece that is not quiet (``H > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``): whole where it is calm
+    (:func:`is_calm`), else split into monotone parts."""
+    lo, hi = piece_range(y0, y1, m0, m1, p0, p1)
+    if is_calm(lo, hi, r0, acc[I_WMAX], acc[I_WMIN]):
+        add_quiet(acc, t0, t0 + H, H, y0, y1, m0, m1, p0, p1, r0)
+        return
     r1, r2 = _critical_points(y0, y1, m0, m1)
     r1 = _refine_critical(r1, y0, y1, m0, m1, p0, p1)
     r2 = _refine_critical(r2, y0, y1, m0, m1, p0, p1)

@@ -89,9 +89,12 @@ from .accumulator import (
     accumulate,
     add_split,
     bump,
+    cubic_slope,
     herm,
+    is_calm,
     is_quiet,
     mark_load_step,
+    piece_range,
     quiet_terms,
 )
 from .discretise import TAYLOR_TOL
@@ -407,8 +410,8 @@ def _poly_d(coef, K, x):
 
 
 @jit
-def _poly_root(coef, K, lo, hi):
-    """Root of a polynomial bracketed by p(lo) < 0 <= p(hi): safeguarded Newton.
+def _poly_root(coef, K, lo, hi, x0):
+    """Root of a polynomial bracketed by p(lo) < 0 <= p(hi): safeguarded Newton from ``x0`` in (lo, hi].
 
     Returns ``hi`` with ``p(hi) >= 0`` once ``hi - lo <= 1e-15 max(1, hi)``.
     Newton converges from one side, so the bracket's other end stays where
@@ -417,7 +420,7 @@ def _poly_root(coef, K, lo, hi):
     stalled step fell back to bisection from the far end: 21 evaluations a
     root on average, 51 at worst, instead of about 5.)
     """
-    x = hi
+    x = x0
     for _ in range(100):
         f = _poly(coef, K, x)
         if f >= 0.0:
@@ -464,6 +467,23 @@ def _poly_at(coef, K, pts, n):
             pts[PTS + q] = pts[PTS + q] * pts[q] + coef[0]
 
 
+@jit_step
+def _cubic_root(a, b, fa, fb, da, db):
+    """A start for Newton on a bracket ``[a, b]`` (``fa < 0 <= fb``, slopes ``da``, ``db``): the root of the
+    cubic Hermite through its ends, by two Newton steps from the secant's; ``b`` where a step leaves it."""
+    w = b - a
+    ma, mb = w * da, w * db
+    t = fa / (fa - fb)
+    for _ in range(2):
+        qa, qb = cubic_slope(fa, fb, ma, mb)
+        d = (qa * t + qb) * t + ma
+        tn = t - herm(t, fa, fb, ma, mb) / d if d != 0.0 else -1.0
+        if not (0.0 < tn <= 1.0):
+            return b
+        t = tn
+    return a + t * w
+
+
 @jit
 def _first_crossing(coef, K, dmax, eps, pts):
     """First ``x`` in (eps, dmax] where the guard polynomial reaches zero, or -1 (``pts``: work, 3 PTS entries).
@@ -482,7 +502,7 @@ def _first_crossing(coef, K, dmax, eps, pts):
         xp, vp, dp = pts[q - 1], pts[PTS + q - 1], pts[2 * PTS + q - 1]
         x, v, d = pts[q], pts[PTS + q], pts[2 * PTS + q]
         if v >= 0.0:
-            return _poly_root(coef, K, xp, x)
+            return _poly_root(coef, K, xp, x, _cubic_root(xp, x, vp, v, dp, d))
         # an interior maximum: does it reach zero? (skip when the Hermite bound is far below)
         w = x - xp
         if dp > 0.0 and d < 0.0 and max(vp, v) + 0.5 * w * (dp - d) >= 0.0:
@@ -495,7 +515,7 @@ def _first_crossing(coef, K, dmax, eps, pts):
                     hi = mid
             xm = 0.5 * (lo + hi)
             if _poly(coef, K, xm) >= 0.0:
-                return _poly_root(coef, K, xp, xm)
+                return _poly_root(coef, K, xp, xm, xm)
     return -1.0
 
 
@@ -1226,9 +1246,10 @@ def right_limit_entry(k, m, jb, R):
 
 
 @jit
-def full_step(M_ref, S_ref, Rw_ref, i, L_ref, l, acc, rec_ref, k, ja, jb, w):
+def full_step(M_ref, S_ref, Rw_ref, i, L_ref, l, acc, rec_ref, k, ja, jb, w, crossed):
     """Step k of gain set i on lane l with everything a step may hold: the slow step, right limits, the load
-    step, any metric piece. The structures come by reference (:func:`by_ref`).
+    step, any metric piece. The structures come by reference (:func:`by_ref`). ``crossed``: the quiet step's
+    map ends past a guard (:func:`lanes_map`), so the step is slow without a fast step to tell.
 
     Returns False once the state has diverged.
     """
@@ -1251,6 +1272,8 @@ def full_step(M_ref, S_ref, Rw_ref, i, L_ref, l, acc, rec_ref, k, ja, jb, w):
         slow = True
     elif fst[F_KNEXT] < (j + 1) * h:
         slow = not echo_step(M, S, C, lane, k, ja, jb)
+    elif crossed:
+        slow = True
     else:
         fast_step(Phi, GamH, aff, A, B, c, s, x, ra, rb, ja, jb, h, has_b, lane.data, xn, xd, ue)
         slow = guard_test(G, g0, ng, s, x, xn, xd, xdR, h)
@@ -1489,6 +1512,12 @@ class _LaneCode:
         """``c + a * b``, rounded once."""
         return self.builder.call(self._fma, [a, b, c])
 
+    def mul(self, a, b):
+        return self.builder.fmul(a, b)
+
+    def div(self, a, b):
+        return self.builder.fdiv(a, b)
+
     def splat(self, x):
         """The scalar ``x`` in every lane."""
         if self.n == 1:
@@ -1498,66 +1527,85 @@ class _LaneCode:
                                            ir.Constant(ir.VectorType(ir.IntType(32), self.n), [0] * self.n))
 
 
-def _dot_rows(c, v, rows, xs):
-    """``v + sum_j F[rows[j]] * xs[j]``, the multiply-adds in order."""
-    for r, x in zip(rows, xs):
-        v = c.fma(c.load(r), x, v)
-    return v
+def _chains(c, chains):
+    """The dot products ``chains`` (each ``(v, [(row, x), ...])``: ``v + sum F[row] * x``, its multiply-adds in
+    the order written) side by side, one multiply-add of each in turn: the chains are independent, and one
+    after the other each waited for its own latency. Returns their values."""
+    vals = [v for v, _ in chains]
+    for k in range(max(len(terms) for _, terms in chains)):
+        for q, (_, terms) in enumerate(chains):
+            if k < len(terms):
+                r, x = terms[k]
+                vals[q] = c.fma(c.load(r), x, vals[q])
+    return vals
 
 
 def _emit_map(c, with_b):
     """The end state (rows L_XN): the affine part, input a's six terms, the state's, input b's six; returned
     as values for the guards and signals."""
-    xn = []
     d_a = [c.load(L_D + j) for j in range(NC)]
     d_b = [c.load(L_D + NC + j) for j in range(NC)]
     x = [c.load(L_X + j) for j in range(NX)]
+    chains = []
     for i in range(NX):
-        v = _dot_rows(c, c.load(L_AFF + i), [L_GAM + NX * j + i for j in range(NC)], d_a)
-        v = _dot_rows(c, v, [L_PHI + NX * j + i for j in range(NX)], x)
+        terms = [(L_GAM + NX * j + i, d_a[j]) for j in range(NC)] + [(L_PHI + NX * j + i, x[j]) for j in range(NX)]
         if with_b:
-            v = _dot_rows(c, v, [L_GAM + NX * (NC + j) + i for j in range(NC)], d_b)
-        c.store(L_XN + i, v)
-        xn.append(v)
+            terms += [(L_GAM + NX * (NC + j) + i, d_b[j]) for j in range(NC)]
+        chains.append((c.load(L_AFF + i), terms))
+    xn = _chains(c, chains)
+    for i in range(NX):
+        c.store(L_XN + i, xn[i])
     return xn
 
 
 def _end_inputs_code(c, h):
     """The inputs a, b at the step's end and their slopes (left limits), from the delayed interval's data."""
     u = [c.load(L_D + 3), c.load(L_D + NC + 3)]
-    du = [c.builder.fdiv(c.load(L_D + 4), h), c.builder.fdiv(c.load(L_D + NC + 4), h)]
+    du = [c.div(c.load(L_D + 4), h), c.div(c.load(L_D + NC + 4), h)]
     return u, du
 
 
-def _emit_guards(c, xn, u):
-    """The three guards and their slopes at the step's end (rows L_GE); the third is wl: its value wl'' (which
-    takes the inputs ``u`` too), its slope wl'."""
+def _guard_chains(c, xn, u):
+    """The three guards and their slopes at the step's end (rows L_GE), as chains (:func:`_chains`); the third
+    is wl: its value wl'' (which takes the inputs ``u`` too), its slope wl'."""
+    chains = []
     for g in range(3):
-        ge = c.load(L_G0 + g)
-        if g == 2:
-            ge = _dot_rows(c, ge, [L_WLB, L_WLB + 1], u)
-        gd = _dot_rows(c, c.load(L_GC + g), [L_GB + 2 * g, L_GB + 2 * g + 1], u)
-        ge = _dot_rows(c, ge, [L_G + NX * g + j for j in range(NX)], xn)
-        gd = _dot_rows(c, gd, [L_GA + NX * g + j for j in range(NX)], xn)
-        c.store(L_GE + 2 * g, ge)
-        c.store(L_GE + 2 * g + 1, gd)
+        wlb = [(L_WLB + q, u[q]) for q in range(2)] if g == 2 else []
+        chains.append((c.load(L_G0 + g), wlb + [(L_G + NX * g + j, xn[j]) for j in range(NX)]))
+        chains.append((c.load(L_GC + g), [(L_GB + 2 * g + q, u[q]) for q in range(2)]
+                       + [(L_GA + NX * g + j, xn[j]) for j in range(NX)]))
+    return chains, [L_GE + q for q in range(6)]
 
 
-def _emit_signal(c, xn, u, du, sig, h):
-    """Signal ``sig``'s register entry at the step's end (rows L_REG + 3 sig: value, slope times h, curvature
-    times h^2) from the end state alone: the slope ``C x' = CA xn + CB u + Cc`` and the curvature
+def _signal_chains(c, xn, u, du, sig):
+    """Signal ``sig``'s register entry at the step's end (rows L_REG + 3 sig: value, slope, curvature) from the
+    end state alone, as chains (:func:`_chains`): the slope ``C x' = CA xn + CB u + Cc`` and the curvature
     ``CA x' + CB u' = CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the quiet step
     never forms ``x'`` (``u``, ``du``: the inputs and their slopes at the end, :func:`_end_inputs_code`)."""
-    b = c.builder
     o = L_SIG + sig * SIG_ROWS
-    v = _dot_rows(c, c.load(o + SG_D), [o + SG_C + j for j in range(NX)], xn)
-    f = _dot_rows(c, c.load(o + SG_CC), [o + SG_CB, o + SG_CB + 1], u)
-    f = _dot_rows(c, f, [o + SG_CA + j for j in range(NX)], xn)
-    sv = _dot_rows(c, c.load(o + SG_CAC), [o + SG_CAB, o + SG_CAB + 1, o + SG_CB, o + SG_CB + 1], u + du)
-    sv = _dot_rows(c, sv, [o + SG_CAA + j for j in range(NX)], xn)
-    c.store(L_REG + 3 * sig, v)
-    c.store(L_REG + 3 * sig + 1, b.fmul(h, f))
-    c.store(L_REG + 3 * sig + 2, b.fmul(b.fmul(h, h), sv))
+    chains = [
+        (c.load(o + SG_D), [(o + SG_C + j, xn[j]) for j in range(NX)]),
+        (c.load(o + SG_CC), [(o + SG_CB + q, u[q]) for q in range(2)] + [(o + SG_CA + j, xn[j]) for j in range(NX)]),
+        (c.load(o + SG_CAC), list(zip([o + SG_CAB, o + SG_CAB + 1, o + SG_CB, o + SG_CB + 1], u + du))
+         + [(o + SG_CAA + j, xn[j]) for j in range(NX)]),
+    ]
+    return chains, [L_REG + 3 * sig + q for q in range(3)]
+
+
+def _emit_ends(c, xn, u, du, n_sig, h):
+    """The guards and the register entries of ``n_sig`` signals (slope times h, curvature times h^2), their
+    chains side by side."""
+    chains, rows = _guard_chains(c, xn, u)
+    for sig in range(n_sig):
+        more, more_rows = _signal_chains(c, xn, u, du, sig)
+        chains += more
+        rows += more_rows
+    vals = _chains(c, chains)
+    for r, v in zip(rows, vals):
+        if r >= L_REG:
+            k = (r - L_REG) % 3  # the entry's value, slope, curvature
+            v = v if k == 0 else (c.mul(h, v) if k == 1 else c.mul(c.mul(h, h), v))
+        c.store(r, v)
 
 
 @intrinsic
@@ -1572,9 +1620,7 @@ def _quiet_rows(typingctx, F, h, has_b, lanes):
             hv = c.splat(args[1])
             xn = _emit_map(c, with_b)
             u, du = _end_inputs_code(c, hv)
-            _emit_guards(c, xn, u)
-            for s in range(2 if with_b else 1):
-                _emit_signal(c, xn, u, du, s, hv)
+            _emit_ends(c, xn, u, du, 2 if with_b else 1, hv)
 
     def codegen(context, builder, sig, args):
         with builder.if_else(args[2]) as (with_b, without_b):
@@ -1691,7 +1737,8 @@ def lane_store_entries(reg, W, l, ra, rb, entries):
 def lanes_metric(F, t1, r0, lanes):
     """The metric piece ``[t_prev, t1]`` of ``wl`` of every lane whose step was quiet (row L_Q).
 
-    A quiet piece (:func:`study.accumulator.is_quiet`) adds its integrals
+    A quiet or calm piece (:func:`study.accumulator.is_quiet`,
+    :func:`study.accumulator.is_calm`) adds its integrals
     (:func:`study.accumulator.quiet_terms`) and moves the extremes, as
     :func:`study.accumulator.add_quiet` does, and its end becomes the next
     piece's start; any other is flagged (L_SPLIT) for :func:`lane_split`.
@@ -1846,7 +1893,8 @@ def lane_full_step(M_ref, S_ref, Rw_ref, i, L_ref, F, reg, W, l, acc, rec_ref, k
     if F[L_STALE * W + l] != 0.0:  # quiet steps keep no slope: the one right of this step's start, for the full step
         _deriv(M.A, M.B, M.c, s, lane.x, lane.ra[ja, RV], lane.rb[ja, RV], lane.xdR)
         F[L_STALE * W + l] = 0.0
-    live = full_step(M_ref, S_ref, Rw_ref, i, L_ref, l, acc, rec_ref, k, ja, jb, w)
+    crossed = F[L_GE * W + l] >= 0.0 or F[(L_GE + 2) * W + l] >= 0.0  # this step's guards at its end
+    live = full_step(M_ref, S_ref, Rw_ref, i, L_ref, l, acc, rec_ref, k, ja, jb, w, crossed)
     lane_store_entries(reg, W, l, lane.ra, lane.rb, (w,))
     lane_unfold(F, W, l, acc, lane.fst)
     if ist[S_MODE] != s:
@@ -1882,19 +1930,29 @@ def lane_start(M, S, C, lane, F, reg, W, l, acc, rec, idle):
 
 @jit
 def lane_split(F, W, l, acc, fst, t1, y1, wl1, wl2, r0):
-    """Lane l's metric piece ``[t_prev, t1]`` that is not quiet (:func:`study.accumulator.add_split`), ending at
-    ``wl = y1`` with slope ``wl1`` and curvature ``wl2``; its end becomes the next piece's start."""
-    lane_fold(F, W, l, acc, fst)
-    H = t1 - fst[F_TPREV]
-    m0 = H * fst[F_DYPREV]
+    """Lane l's metric piece ``[t_prev, t1]`` that is not quiet, ending at ``wl = y1`` with slope ``wl1`` and
+    curvature ``wl2``: in its rows where it is calm (:func:`study.accumulator.is_calm`, on the lane's extremes
+    so far), else by :func:`study.accumulator.add_split`; its end becomes the next piece's start."""
+    t0, y0 = F[(L_FST + F_TPREV) * W + l], F[(L_FST + F_YPREV) * W + l]
+    H = t1 - t0
+    m0 = H * F[(L_FST + F_DYPREV) * W + l]
     m1 = H * wl1
-    p0, p1 = bump(fst[F_YPREV], y1, m0, m1, H * H * fst[F_DDYPREV], H * H * wl2)
-    add_split(acc, fst[F_TPREV], H, fst[F_YPREV], y1, m0, m1, p0, p1, r0)
-    fst[F_TPREV] = t1
-    fst[F_YPREV] = y1
-    fst[F_DYPREV] = wl1
-    fst[F_DDYPREV] = wl2
-    lane_unfold(F, W, l, acc, fst)
+    p0, p1 = bump(y0, y1, m0, m1, H * H * F[(L_FST + F_DDYPREV) * W + l], H * H * wl2)
+    lo, hi = piece_range(y0, y1, m0, m1, p0, p1)
+    if is_calm(lo, hi, r0, F[L_EXT * W + l], F[(L_EXT + 2) * W + l]):  # the ripple's turns: no fold
+        terms = quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0)
+        for j in range(4):
+            F[(L_SUM + j) * W + l] += terms[j]
+        if abs(r0 - y1) > BAND * r0:  # its range holds no extreme and no level: only the band's last exit moves
+            F[(L_EXT + 4) * W + l] = t1
+    else:
+        lane_fold(F, W, l, acc, fst)
+        add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0)
+        lane_unfold(F, W, l, acc, fst)
+    F[(L_FST + F_TPREV) * W + l] = t1
+    F[(L_FST + F_YPREV) * W + l] = y1
+    F[(L_FST + F_DYPREV) * W + l] = wl1
+    F[(L_FST + F_DDYPREV) * W + l] = wl2
 
 
 @jit_step

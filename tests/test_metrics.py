@@ -176,3 +176,65 @@ def test_a_piece_that_turns_and_crosses_no_level(A, v, phase):
     for slot, g in ((ac.I_ITAE, lambda v: (t0 + v * H) * abs(r0 - y(v))), (ac.I_IAE, lambda v: abs(r0 - y(v))),
                     (ac.I_ISE, lambda v: (r0 - y(v)) ** 2), (ac.I_ITSE, lambda v: (t0 + v * H) * (r0 - y(v)) ** 2)):
         assert acc[slot] == pytest.approx(H * quad(g, 0.0, 1.0, epsabs=0, epsrel=1e-13)[0], rel=1e-12)
+
+
+def _ripple_piece(A, v, phase):
+    """The piece of the test above: start, end, and the ripple ``f(t, d)`` (its d-th derivative)."""
+    t0, H, w = 0.3, 0.0015, W_RIPPLE
+    tc = t0 + 0.5 * H - phase / w
+
+    def f(t, d=0):
+        return (0.5 + v * t if d == 0 else v if d == 1 else 0.0) + A * w**d * math.cos(w * (t - tc) + d * math.pi / 2)
+
+    return t0, t0 + H, f
+
+
+@pytest.mark.parametrize("A,v,phase", [(0.01, 0.0, 0.0), (-0.01, 0.0, 0.0), (0.01, 2.0, math.asin(0.8))])
+def test_a_calm_piece_is_integrated_whole_and_its_turn_is_no_extreme(A, v, phase):
+    """The ripple's piece of the test above, below a peak already seen and with no minimum tracked, is calm
+    (accumulator.is_calm): the peak and its time stay, and its integrals are those of the split path, which
+    locates its turn first (accumulator._add_turns), to rounding."""
+    from study import accumulator as ac
+
+    r0 = 1.0
+    t0, t1, f = _ripple_piece(A, v, phase)
+    args = (t0, t1, f(t0), f(t1), f(t0, 1), f(t1, 1), f(t0, 2), f(t1, 2), r0)
+    H = t1 - t0
+    y0, y1, m0, m1 = f(t0), f(t1), H * f(t0, 1), H * f(t1, 1)
+    p0, p1 = ac.bump(y0, y1, m0, m1, H * H * f(t0, 2), H * H * f(t1, 2))
+    assert not ac.is_quiet(y0, y1, m0, m1, r0)  # it turns
+    lo, hi = ac.piece_range(y0, y1, m0, m1, p0, p1)
+    assert ac.is_calm(lo, hi, r0, 1.5, np.nan)
+    assert not ac.is_calm(lo, hi, r0, 1.5, 0.3 * hi + 0.7 * lo)  # a tracked minimum within its range
+    assert not ac.is_calm(lo, hi, r0, 0.3 * lo + 0.7 * hi, np.nan)  # a peak below its top
+    calm, split = np.zeros(ac.N_ACC), np.zeros(ac.N_ACC)
+    for acc in (calm, split):
+        ac.acc_init(acc)
+    calm[ac.I_WMAX], calm[ac.I_TPEAK] = 1.5, 0.1
+    ac.accumulate(calm, *args)
+    ac.accumulate(split, *args)  # its peak so far (0 at t = 0) is below the piece: the split path
+    assert (calm[ac.I_WMAX], calm[ac.I_TPEAK]) == (1.5, 0.1)
+    assert split[ac.I_WMAX] > 0.4
+    for slot in (ac.I_ITAE, ac.I_IAE, ac.I_ISE, ac.I_ITSE):
+        assert calm[slot] == pytest.approx(split[slot], rel=1e-15, abs=0)
+
+
+def test_a_pieces_range_bounds_its_values_and_a_level_inside_it_is_never_calm():
+    """accumulator.piece_range bounds every value of random quintic pieces (sampled finely), and a piece whose
+    range holds a level of SPEC section 7 (r0, the band's edges, 10 % and 90 %) is not calm."""
+    from study import accumulator as ac
+
+    rng = np.random.default_rng(7)
+    s = np.linspace(0.0, 1.0, 4001)
+    r0 = 1.0
+    levels = [r0, (1 - ac.BAND) * r0, (1 + ac.BAND) * r0, ac.RISE_LO * r0, ac.RISE_HI * r0]
+    for _ in range(300):
+        y0, y1 = rng.uniform(-0.5, 1.5, 2)
+        m0, m1, p0, p1 = rng.normal(size=4) * 10.0 ** rng.uniform(-4, 0, 4)
+        u = 1.0 - s
+        ys = ((2 * s**3 - 3 * s**2 + 1) * y0 + (s**3 - 2 * s**2 + s) * m0 + (-2 * s**3 + 3 * s**2) * y1
+              + (s**3 - s**2) * m1 + s * s * u * u * (u * p0 + s * p1))
+        lo, hi = ac.piece_range(y0, y1, m0, m1, p0, p1)
+        assert lo <= ys.min() and ys.max() <= hi
+        if any(lo <= level <= hi for level in levels):
+            assert not ac.is_calm(lo, hi, r0, np.inf, np.nan)
