@@ -55,6 +55,53 @@ def load_metrics(acc: np.ndarray, r0: float, t_load: float, diverged: bool = Fal
     }
 
 
+# the metrics' order in a response's dict and in evaluate()'s table: the verdict first, SPEC's values, then settled
+_ORDER = ("stable", *(k for k in METRIC_KEYS if k not in ("stable", "settled")), "settled")
+_NULL_AS_NAN = ("rise_time_s", "settling_time_s")  # NaN in metric_columns where SPEC says null (None)
+
+
+def metric_columns(acc: np.ndarray, r0: float, diverged, stable) -> dict:
+    """SPEC section 7 metrics of many engine accumulators at once, as numpy columns.
+
+    Parameters
+    ----------
+    acc : ndarray, shape (n, N_ACC)
+        One accumulator per row (:mod:`study.accumulator`).
+    r0 : float
+        Step amplitude, rad/s.
+    diverged, stable : array_like of bool, shape (n,)
+        The responses stopped at a divergence (every metric NaN), and the linearised loops' verdicts
+        (``stable`` is it and not ``diverged``).
+
+    Returns
+    -------
+    dict
+        The metric keys (:data:`METRIC_KEYS`): float columns, NaN where SPEC says null;
+        ``stable`` and ``settled`` boolean. :func:`from_accumulator` is its one-row case.
+    """
+    acc = np.asarray(acc, dtype=float).reshape(-1, ac.N_ACC)
+    div = np.broadcast_to(np.asarray(diverged, dtype=bool), acc.shape[:1])
+    e_end = np.abs(acc[:, ac.I_EEND])
+    settled = (e_end <= ac.BAND * r0) & ~div
+    tlast = acc[:, ac.I_TLAST]
+    values = {
+        "itae": acc[:, ac.I_ITAE],
+        "iae": acc[:, ac.I_IAE],
+        "ise": acc[:, ac.I_ISE],
+        "itse": acc[:, ac.I_ITSE],
+        "overshoot_pct": np.fmax(0.0, acc[:, ac.I_WMAX] - r0) / r0 * 100.0,
+        "rise_time_s": acc[:, ac.I_T90] - acc[:, ac.I_T10],  # NaN until both are crossed
+        # last time outside the band; a response that never left it settled at 0
+        "settling_time_s": np.where(settled, np.where(np.isnan(tlast), 0.0, tlast), np.nan),
+        "steady_state_error": e_end,
+        "peak_time_s": acc[:, ac.I_TPEAK],
+    }
+    cols = {k: np.where(div, np.nan, v) for k, v in values.items()}
+    cols["stable"] = np.asarray(stable, dtype=bool) & ~div
+    cols["settled"] = settled
+    return {k: cols[k] for k in _ORDER}
+
+
 def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable: bool = True) -> dict:
     """SPEC section 7 metrics from an engine accumulator; ``None`` where SPEC says null.
 
@@ -69,28 +116,13 @@ def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable:
     stable : bool
         The linearised loop's verdict; ``stable`` is it and not ``diverged``.
     """
-    out = {"stable": bool(stable and not diverged)}
-    if diverged:
-        out.update({k: None for k in METRIC_KEYS if k != "stable"})
-        out["settled"] = False
-        return out
-    t10, t90 = acc[ac.I_T10], acc[ac.I_T90]
-    e_end = abs(acc[ac.I_EEND])
-    settled = e_end <= ac.BAND * r0
-    tlast = acc[ac.I_TLAST]
-    out.update({
-        "itae": float(acc[ac.I_ITAE]),
-        "iae": float(acc[ac.I_IAE]),
-        "ise": float(acc[ac.I_ISE]),
-        "itse": float(acc[ac.I_ITSE]),
-        "overshoot_pct": float(max(0.0, acc[ac.I_WMAX] - r0) / r0 * 100.0),
-        "rise_time_s": None if (math.isnan(t10) or math.isnan(t90)) else float(t90 - t10),
-        # last time outside the band; a response that never left it settled at 0
-        "settling_time_s": (0.0 if math.isnan(tlast) else float(tlast)) if settled else None,
-        "steady_state_error": float(e_end),
-        "peak_time_s": float(acc[ac.I_TPEAK]),
-        "settled": bool(settled),
-    })
+    out = {}
+    for k, col in metric_columns(acc, r0, [diverged], [stable]).items():
+        v = col[0]
+        if k in ("stable", "settled"):
+            out[k] = bool(v)
+        else:
+            out[k] = None if diverged or (k in _NULL_AS_NAN and math.isnan(v)) else float(v)
     return out
 
 

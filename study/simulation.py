@@ -27,7 +27,7 @@ from .accumulator import CHATTER, DIVERGED, I_TDIV
 from .engine import get_engine
 from .errors import StudyError
 from .linear import stable_mask
-from .metrics import from_accumulator, load_metrics
+from .metrics import LOAD_METRIC_KEYS, from_accumulator, load_metrics, metric_columns
 from .model_spec import Model, load_model
 from .plant import GAIN_NAMES, STATE_NAMES
 from .scenario import Scenario
@@ -257,17 +257,25 @@ def evaluate(model: Model | str | None = None, variant: str | None = None, gains
 
 
 def evaluate_columns(model: Model, scenario: Scenario, G: np.ndarray, engine="exact", stable_lin=None) -> dict:
-    """The columns of :func:`evaluate`'s table as a dict of numpy arrays (lists for the flags), for
+    """The columns of :func:`evaluate`'s table as a dict of numpy arrays, for
     a checked model, scenario and gain sets G (n, 4): the optimisers' path, without pandas (building
     and reading a DataFrame cost a GA a fifth of its time)."""
     acc, flags, nsw = get_engine(engine).run_many(model, scenario, G)
     stable_lin = linear_stable(model, scenario.variant, G) if stable_lin is None else np.asarray(stable_lin, bool)
     if stable_lin.shape != (G.shape[0],):
         raise StudyError(f"stable_lin must have one verdict per gain set ({G.shape[0]}), got shape {stable_lin.shape}")
-    rows = [finalise(acc[i], flags[i], nsw[i], scenario, bool(stable_lin[i])) for i in range(G.shape[0])]
+    diverged = (flags & DIVERGED) != 0
     cols = {g: G[:, j].copy() for j, g in enumerate(GAIN_NAMES)}
-    for k in rows[0]:
-        vals = [r[k] for r in rows]
-        numeric = k not in ("stable", "settled", "diverged", "chattering", "n_switches")
-        cols[k] = np.array([np.nan if v is None else v for v in vals], dtype=float) if numeric else vals
+    cols.update(metric_columns(acc, scenario.r0, diverged, stable_lin))
+    cols.update({
+        "n_switches": np.asarray(nsw, dtype=np.int64),
+        "diverged": diverged,
+        "t_diverged_s": np.where(diverged, acc[:, I_TDIV], np.nan),
+        "chattering": (flags & CHATTER) != 0,
+    })
+    if scenario.has_load_step:
+        rows = [load_metrics(acc[i], scenario.r0, scenario.load_step_time_s, bool(diverged[i]))
+                for i in range(G.shape[0])]
+        for k in LOAD_METRIC_KEYS:
+            cols[k] = np.array([np.nan if r[k] is None else r[k] for r in rows], dtype=float)
     return cols

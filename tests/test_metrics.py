@@ -238,3 +238,27 @@ def test_a_pieces_range_bounds_its_values_and_a_level_inside_it_is_never_calm():
         assert lo <= ys.min() and ys.max() <= hi
         if any(lo <= level <= hi for level in levels):
             assert not ac.is_calm(lo, hi, r0, np.inf, np.nan)
+
+
+def test_metric_columns_are_from_accumulator_row_by_row():
+    """metrics.metric_columns (evaluate()'s path) gives, row by row, from_accumulator's values (a response's),
+    NaN where that says None: on accumulators with every crossing missing or present, diverged or not."""
+    from study import accumulator as ac
+    from study.metrics import from_accumulator, metric_columns
+
+    rng = np.random.default_rng(3)
+    n, r0 = 64, 1.3
+    acc = rng.uniform(0.0, 2.0, size=(n, ac.N_ACC))
+    acc[:, ac.I_EEND] = rng.normal(size=n) * 0.05  # settled (within 2 % of r0) or not
+    for slot in (ac.I_T10, ac.I_T90, ac.I_TLAST):
+        acc[rng.random(n) < 0.3, slot] = np.nan
+    diverged, stable = rng.random(n) < 0.2, rng.random(n) < 0.8
+    cols = metric_columns(acc, r0, diverged, stable)
+    for i in range(n):
+        row = from_accumulator(acc[i], r0, diverged=bool(diverged[i]), stable=bool(stable[i]))
+        assert list(row) == list(cols)
+        for k, v in row.items():
+            if v is None:
+                assert np.isnan(cols[k][i])
+            else:
+                assert cols[k][i] == v and type(v) is (bool if k in ("stable", "settled") else float)
