@@ -66,7 +66,7 @@ def metric_columns(acc: np.ndarray, r0: float, diverged, stable) -> dict:
     Parameters
     ----------
     acc : ndarray, shape (n, N_ACC)
-        One accumulator per row (:mod:`study.accumulator`).
+        One accumulator per row (:mod:`study.accumulator`; or a 1-D one).
     r0 : float
         Step amplitude, rad/s.
     diverged, stable : array_like of bool, shape (n,)
@@ -79,7 +79,7 @@ def metric_columns(acc: np.ndarray, r0: float, diverged, stable) -> dict:
         The metric keys (:data:`METRIC_KEYS`): float columns, NaN where SPEC says null;
         ``stable`` and ``settled`` boolean. :func:`from_accumulator` is its one-row case.
     """
-    acc = np.asarray(acc, dtype=float).reshape(-1, ac.N_ACC)
+    acc = np.atleast_2d(np.asarray(acc, dtype=float))
     div = np.broadcast_to(np.asarray(diverged, dtype=bool), acc.shape[:1])
     e_end = np.abs(acc[:, ac.I_EEND])
     settled = (e_end <= ac.BAND * r0) & ~div
