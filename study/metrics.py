@@ -57,7 +57,6 @@ def load_metrics(acc: np.ndarray, r0: float, t_load: float, diverged: bool = Fal
 
 # the metrics' order in a response's dict and in evaluate()'s table: the verdict first, SPEC's values, then settled
 _ORDER = ("stable", *(k for k in METRIC_KEYS if k not in ("stable", "settled")), "settled")
-_NULL_AS_NAN = ("rise_time_s", "settling_time_s")  # NaN in metric_columns where SPEC says null (None)
 
 
 def metric_columns(acc: np.ndarray, r0: float, diverged, stable) -> dict:
@@ -76,8 +75,10 @@ def metric_columns(acc: np.ndarray, r0: float, diverged, stable) -> dict:
     Returns
     -------
     dict
-        The metric keys (:data:`METRIC_KEYS`): float columns, NaN where SPEC says null;
-        ``stable`` and ``settled`` boolean. :func:`from_accumulator` is its one-row case.
+        The metric keys (:data:`METRIC_KEYS`), in :func:`from_accumulator`'s order: float columns,
+        NaN where that gives ``None``; ``stable`` and ``settled`` boolean. Row by row, its values are
+        :func:`from_accumulator`'s (``tests/test_metrics.py``), which a single response keeps: numpy on one
+        row costs 40 us, Python floats 2 us.
     """
     acc = np.atleast_2d(np.asarray(acc, dtype=float))
     div = np.broadcast_to(np.asarray(diverged, dtype=bool), acc.shape[:1])
@@ -103,7 +104,8 @@ def metric_columns(acc: np.ndarray, r0: float, diverged, stable) -> dict:
 
 
 def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable: bool = True) -> dict:
-    """SPEC section 7 metrics from an engine accumulator; ``None`` where SPEC says null.
+    """SPEC section 7 metrics from an engine accumulator; ``None`` where SPEC says null (a population's at once:
+    :func:`metric_columns`).
 
     Parameters
     ----------
@@ -116,13 +118,28 @@ def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable:
     stable : bool
         The linearised loop's verdict; ``stable`` is it and not ``diverged``.
     """
-    out = {}
-    for k, col in metric_columns(acc, r0, [diverged], [stable]).items():
-        v = col[0]
-        if k in ("stable", "settled"):
-            out[k] = bool(v)
-        else:
-            out[k] = None if diverged or (k in _NULL_AS_NAN and math.isnan(v)) else float(v)
+    out = {"stable": bool(stable and not diverged)}
+    if diverged:
+        out.update({k: None for k in METRIC_KEYS if k != "stable"})
+        out["settled"] = False
+        return out
+    t10, t90 = acc[ac.I_T10], acc[ac.I_T90]
+    e_end = abs(acc[ac.I_EEND])
+    settled = e_end <= ac.BAND * r0
+    tlast = acc[ac.I_TLAST]
+    out.update({
+        "itae": float(acc[ac.I_ITAE]),
+        "iae": float(acc[ac.I_IAE]),
+        "ise": float(acc[ac.I_ISE]),
+        "itse": float(acc[ac.I_ITSE]),
+        "overshoot_pct": float(max(0.0, acc[ac.I_WMAX] - r0) / r0 * 100.0),
+        "rise_time_s": None if (math.isnan(t10) or math.isnan(t90)) else float(t90 - t10),
+        # last time outside the band; a response that never left it settled at 0
+        "settling_time_s": (0.0 if math.isnan(tlast) else float(tlast)) if settled else None,
+        "steady_state_error": float(e_end),
+        "peak_time_s": float(acc[ac.I_TPEAK]),
+        "settled": bool(settled),
+    })
     return out
 
 
