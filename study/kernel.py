@@ -1488,10 +1488,10 @@ def lanes_gather(F, reg, ja, jb, jr, lanes):
 
 class _LaneCode:
     """Loads, stores and arithmetic on lanes ``off .. off + VEC - 1`` (or the one lane) of F's rows, for the
-    codegen of an intrinsic."""
+    codegen of an intrinsic; for a lane alone (W = 1), ``n`` consecutive rows at once."""
 
-    def __init__(self, context, builder, F_type, F, W, off):
-        n = min(VEC, W)
+    def __init__(self, context, builder, F_type, F, W, off, n=None):
+        n = min(VEC, W) if n is None else n
         self.builder, self.W, self.off, self.n = builder, W, off, n
         self.ty = ir.DoubleType() if n == 1 else ir.VectorType(ir.DoubleType(), n)
         self.base = context.make_array(F_type)(context, builder, F).data
@@ -1517,6 +1517,10 @@ class _LaneCode:
 
     def div(self, a, b):
         return self.builder.fdiv(a, b)
+
+    def element(self, v, i):
+        """Entry i of the vector v."""
+        return self.builder.extract_element(v, ir.Constant(ir.IntType(32), i))
 
     def splat(self, x):
         """The scalar ``x`` in every lane."""
@@ -1556,6 +1560,29 @@ def _emit_map(c, with_b):
     for i in range(NX):
         c.store(L_XN + i, xn[i])
     return xn
+
+
+def _emit_map_rows(context, builder, F_type, F, with_b):
+    """The end state of a lane alone (W = 1), its rows as vectors (4 + 2): F holds a map's column ``j`` in
+    consecutive rows (``L_PHI + NX j + i``), so one multiply-add of a column does four rows. Each row's
+    multiply-adds are :func:`_emit_map`'s, in its order: the same bits. Returns the rows as scalars."""
+    one = _LaneCode(context, builder, F_type, F, 1, 0)
+    parts = [(0, _LaneCode(context, builder, F_type, F, 1, 0, n=VEC)),
+             (VEC, _LaneCode(context, builder, F_type, F, 1, 0, n=NX - VEC))]
+    d_a = [one.load(L_D + j) for j in range(NC)]
+    d_b = [one.load(L_D + NC + j) for j in range(NC)]
+    x = [one.load(L_X + j) for j in range(NX)]
+    terms = [(L_GAM + NX * j, d_a[j]) for j in range(NC)] + [(L_PHI + NX * j, x[j]) for j in range(NX)]
+    if with_b:
+        terms += [(L_GAM + NX * (NC + j), d_b[j]) for j in range(NC)]
+    xn = []
+    for i0, c in parts:
+        v = c.load(L_AFF + i0)
+        for r, xj in terms:
+            v = c.fma(c.load(r + i0), c.splat(xj), v)
+        c.store(L_XN + i0, v)
+        xn += [c.element(v, i) for i in range(c.n)]
+    return one, xn
 
 
 def _end_inputs_code(c, h):
@@ -1616,9 +1643,12 @@ def _quiet_rows(typingctx, F, h, has_b, lanes):
 
     def emit(context, builder, sig, args, with_b):
         for off in range(0, W, VEC):
-            c = _LaneCode(context, builder, sig.args[0], args[0], W, off)
+            if W == 1:
+                c, xn = _emit_map_rows(context, builder, sig.args[0], args[0], with_b)
+            else:
+                c = _LaneCode(context, builder, sig.args[0], args[0], W, off)
+                xn = _emit_map(c, with_b)
             hv = c.splat(args[1])
-            xn = _emit_map(c, with_b)
             u, du = _end_inputs_code(c, hv)
             _emit_ends(c, xn, u, du, 2 if with_b else 1, hv)
 
