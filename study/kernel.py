@@ -1480,7 +1480,8 @@ def lanes_gather(F, reg, ja, jb, jr, lanes):
 
 # The quiet step's dot products (the map, the guards, the register entries) as code emitted for every lane at
 # once: one basic block of straight-line code, in vectors of VEC lanes (the copies' width: a row stored in
-# fours is read back in fours from the store buffer), or in scalars for a lane alone. Each multiply-add is
+# fours is read back in fours from the store buffer), or for a lane alone the map in vectors of its rows and
+# the rest in scalars; the independent chains side by side (_chains). Each multiply-add is
 # fused, in the order written, whatever W: the same bits alone and in a block by construction, where
 # numba's loops needed a column-by-column copy for the lone lane. The values stay in registers from the
 # map to the guards and signals, which numba's loops over F's rows reloaded (the gain: README, "Accuracy and speed").
