@@ -98,12 +98,13 @@ def _maps(params_key: tuple, dynamics: str, h: float, r0: float, load_nm: float)
     return D, M, _row_transform(D)
 
 
-def _row_transform(D) -> tuple[np.ndarray, ...]:
-    """The maps ``T`` (6, slots * width) with ``C @ T`` a derived row of :func:`_rows` in every slot at once:
-    ``A, B, c, A A, A B, A c`` (six products of (2n, 6) rows: six ``einsum`` calls cost a simulation 15 us)."""
+def _row_transform(D) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The map ``T`` (6, total) with ``C @ T`` every derived row of :func:`_rows` in every slot at once, side by
+    side: ``A, B, c, A A, A B, A c``, each ``slots * width`` columns (their widths, the second value). One
+    product of the (2n, 6) rows: six cost a simulation about 4 us more, six ``einsum`` calls 15 us."""
     c = D.c[:, :, None]
-    return tuple(np.ascontiguousarray(a.transpose(1, 0, 2).reshape(a.shape[1], -1))
-                 for a in (D.A, D.B, c, D.A @ D.A, D.A @ D.B, D.A @ c))
+    parts = [a.transpose(1, 0, 2).reshape(a.shape[1], -1) for a in (D.A, D.B, c, D.A @ D.A, D.A @ D.B, D.A @ c)]
+    return np.ascontiguousarray(np.concatenate(parts, axis=1)), tuple(t.shape[1] for t in parts)
 
 
 def step_s(model, scenario) -> float:
@@ -171,12 +172,15 @@ def _rows(scenario, p, D, T, G) -> kernel.Rows:
     """
     Ca, Da, Cb, Db = controller_rows(scenario.dynamics, scenario.variant, p, G)
     n, n_slots = G.shape[0], D.A.shape[0]
-    C = np.concatenate([Ca, Cb])  # a's rows, then b's: one product each for both signals
-    derived = []
-    for Tk in T:  # A, B, c, A A, A B, A c
-        d = (C @ Tk).reshape(2 * n, n_slots, -1)
+    C = np.concatenate([Ca, Cb])  # a's rows, then b's: one product for both signals
+    T_all, widths = T
+    P = C @ T_all
+    derived, o = [], 0
+    for w in widths:  # A, B, c, A A, A B, A c
+        d = P[:, o:o + w].reshape(2 * n, n_slots, -1)
         d = d[:, :, 0] if d.shape[2] == 1 else d
-        derived.append((d[:n], d[n:]))  # contiguous, as the kernel's rows are
+        derived.append((np.ascontiguousarray(d[:n]), np.ascontiguousarray(d[n:])))  # as the kernel's rows are
+        o += w
     (CaA, CbA), (CaB, CbB), (Cac, Cbc), (CaAA, CbAA), (CaAB, CbAB), (CaAc, CbAc) = derived
     r0 = scenario.r0
     return kernel.Rows(Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB, Cac, Cbc, CaAA, CbAA, CaAB, CbAB, CaAc, CbAc)
