@@ -206,8 +206,9 @@ def is_calm(lo, hi, r0, wmax, wmin):
     ``wmin`` (NaN: not tracked). Nothing to locate, like a quiet piece (:func:`is_quiet`): its integrals are
     its quadrature (the error keeps its sign), and its turns cannot be extremes.
 
-    The response's ripple: without backlash, about 60 % of the pieces that
-    are not quiet (they turn), and as many with it. Written without branches.
+    The response's ripple: with the physical backlash (``pi``, 40 gain sets
+    within +-30 % of Table 3) 57 % of the pieces that are not quiet, without
+    backlash 40 %. Written without branches.
     """
     band = BAND * r0
     calm = (hi < wmax) & (not (lo <= wmin))
@@ -244,10 +245,12 @@ def accumulate_cubic(acc, t0, t1, y0, y1, dy0, dy1, r0):
 
 @jit_inline
 def _add_piece(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0):
-    """A piece (``H > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``): quiet, or split."""
+    """A piece (``H > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``): quiet or calm, or split."""
     if not is_quiet(y0, y1, m0, m1, r0):
-        add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0)
-        return
+        lo, hi = piece_range(y0, y1, m0, m1, p0, p1)
+        if not is_calm(lo, hi, r0, acc[I_WMAX], acc[I_WMIN]):
+            add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0)
+            return
     add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0)
 
 
@@ -295,12 +298,8 @@ def add_quiet(acc, t0, t1, H, y0, y1, m0, m1, p0, p1, r0):
 
 @jit
 def add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0):
-    """A piece that is not quiet (``H > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``): whole where it is calm
-    (:func:`is_calm`), else split into monotone parts."""
-    lo, hi = piece_range(y0, y1, m0, m1, p0, p1)
-    if is_calm(lo, hi, r0, acc[I_WMAX], acc[I_WMIN]):
-        add_quiet(acc, t0, t0 + H, H, y0, y1, m0, m1, p0, p1, r0)
-        return
+    """A piece that is neither quiet nor calm (``H > 0``, scaled slopes ``m0, m1``, bump ``p0, p1``): split it
+    into monotone parts."""
     r1, r2 = _critical_points(y0, y1, m0, m1)
     r1 = _refine_critical(r1, y0, y1, m0, m1, p0, p1)
     r2 = _refine_critical(r2, y0, y1, m0, m1, p0, p1)

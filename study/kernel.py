@@ -1545,19 +1545,20 @@ def _chains(c, chains):
     return vals
 
 
+def _map_columns(c, with_b):
+    """The map's columns in the order of a row's multiply-adds: input a's six, the state's, input b's six, each
+    as (F's row of its entry in the map's first row, its factor loaded by ``c``); row i's entry is i rows on."""
+    cols = [(L_GAM + NX * j, c.load(L_D + j)) for j in range(NC)] + [(L_PHI + NX * j, c.load(L_X + j)) for j in range(NX)]
+    if with_b:
+        cols += [(L_GAM + NX * (NC + j), c.load(L_D + NC + j)) for j in range(NC)]
+    return cols
+
+
 def _emit_map(c, with_b):
     """The end state (rows L_XN): the affine part, input a's six terms, the state's, input b's six; returned
     as values for the guards and signals."""
-    d_a = [c.load(L_D + j) for j in range(NC)]
-    d_b = [c.load(L_D + NC + j) for j in range(NC)]
-    x = [c.load(L_X + j) for j in range(NX)]
-    chains = []
-    for i in range(NX):
-        terms = [(L_GAM + NX * j + i, d_a[j]) for j in range(NC)] + [(L_PHI + NX * j + i, x[j]) for j in range(NX)]
-        if with_b:
-            terms += [(L_GAM + NX * (NC + j) + i, d_b[j]) for j in range(NC)]
-        chains.append((c.load(L_AFF + i), terms))
-    xn = _chains(c, chains)
+    columns = _map_columns(c, with_b)
+    xn = _chains(c, [(c.load(L_AFF + i), [(r + i, x) for r, x in columns]) for i in range(NX)])
     for i in range(NX):
         c.store(L_XN + i, xn[i])
     return xn
@@ -1570,16 +1571,11 @@ def _emit_map_rows(context, builder, F_type, F, with_b):
     one = _LaneCode(context, builder, F_type, F, 1, 0)
     parts = [(0, _LaneCode(context, builder, F_type, F, 1, 0, n=VEC)),
              (VEC, _LaneCode(context, builder, F_type, F, 1, 0, n=NX - VEC))]
-    d_a = [one.load(L_D + j) for j in range(NC)]
-    d_b = [one.load(L_D + NC + j) for j in range(NC)]
-    x = [one.load(L_X + j) for j in range(NX)]
-    terms = [(L_GAM + NX * j, d_a[j]) for j in range(NC)] + [(L_PHI + NX * j, x[j]) for j in range(NX)]
-    if with_b:
-        terms += [(L_GAM + NX * (NC + j), d_b[j]) for j in range(NC)]
+    columns = _map_columns(one, with_b)
     xn = []
     for i0, c in parts:
         v = c.load(L_AFF + i0)
-        for r, xj in terms:
+        for r, xj in columns:
             v = c.fma(c.load(r + i0), c.splat(xj), v)
         c.store(L_XN + i0, v)
         xn += [c.element(v, i) for i in range(c.n)]
@@ -1965,21 +1961,19 @@ def lane_split(F, W, l, acc, fst, t1, y1, wl1, wl2, r0):
     curvature ``wl2``: in its rows where it is calm (:func:`study.accumulator.is_calm`, on the lane's extremes
     so far), else by :func:`study.accumulator.add_split`; its end becomes the next piece's start."""
     t0, y0 = F[(L_FST + F_TPREV) * W + l], F[(L_FST + F_YPREV) * W + l]
+    dy0, ddy0 = F[(L_FST + F_DYPREV) * W + l], F[(L_FST + F_DDYPREV) * W + l]
     H = t1 - t0
-    m0 = H * F[(L_FST + F_DYPREV) * W + l]
+    m0 = H * dy0
     m1 = H * wl1
-    p0, p1 = bump(y0, y1, m0, m1, H * H * F[(L_FST + F_DDYPREV) * W + l], H * H * wl2)
+    p0, p1 = bump(y0, y1, m0, m1, H * H * ddy0, H * H * wl2)
     lo, hi = piece_range(y0, y1, m0, m1, p0, p1)
     if is_calm(lo, hi, r0, F[L_EXT * W + l], F[(L_EXT + 2) * W + l]):  # the ripple's turns: no fold
-        terms = quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0)
-        for j in range(4):
-            F[(L_SUM + j) * W + l] += terms[j]
-        if abs(r0 - y1) > BAND * r0:  # its range holds no extreme and no level: only the band's last exit moves
-            F[(L_EXT + 4) * W + l] = t1
-    else:
-        lane_fold(F, W, l, acc, fst)
-        add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0)
-        lane_unfold(F, W, l, acc, fst)
+        add_piece(F, W, l, True, True, quiet_terms(t0, H, y0, y1, m0, m1, p0, p1, r0), t0, y0, dy0, ddy0, t1, y1,
+                  wl1, wl2, r0, BAND * r0)
+        return
+    lane_fold(F, W, l, acc, fst)
+    add_split(acc, t0, H, y0, y1, m0, m1, p0, p1, r0)
+    lane_unfold(F, W, l, acc, fst)
     F[(L_FST + F_TPREV) * W + l] = t1
     F[(L_FST + F_YPREV) * W + l] = y1
     F[(L_FST + F_DYPREV) * W + l] = wl1

@@ -267,12 +267,8 @@ def evaluate_columns(model: Model, scenario: Scenario, G: np.ndarray, engine="ex
     diverged = (flags & DIVERGED) != 0
     cols = {g: G[:, j].copy() for j, g in enumerate(GAIN_NAMES)}
     cols.update(metric_columns(acc, scenario.r0, diverged, stable_lin))
-    cols.update({
-        "n_switches": np.asarray(nsw, dtype=np.int64),
-        "diverged": diverged,
-        "t_diverged_s": np.where(diverged, acc[:, I_TDIV], np.nan),
-        "chattering": (flags & CHATTER) != 0,
-    })
+    cols.update(zip(DIAGNOSTIC_KEYS, (np.asarray(nsw, dtype=np.int64), diverged,  # finalise's, as columns
+                                      np.where(diverged, acc[:, I_TDIV], np.nan), (flags & CHATTER) != 0)))
     if scenario.has_load_step:
         rows = [load_metrics(acc[i], scenario.r0, scenario.load_step_time_s, bool(diverged[i]))
                 for i in range(G.shape[0])]

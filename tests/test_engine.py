@@ -48,8 +48,9 @@ def test_population_equals_single_runs_bit_for_bit(model):
     df = study.evaluate(model, "pi", G, "physical")
     for i in (0, 5, 11):
         m = study.simulate(model, "pi", G[i], "physical").metrics
-        for k in ("itae", "overshoot_pct", "rise_time_s", "n_switches"):
-            assert df[k].iloc[i] == m[k] or (m[k] is None and np.isnan(df[k].iloc[i]))
+        assert list(df.columns[4:]) == list(m)  # every metric and diagnostic, in the response's order
+        for k in m:
+            assert df[k].iloc[i] == m[k] or (m[k] is None and np.isnan(df[k].iloc[i])), k
     # order of the population does not change any row
     df2 = study.evaluate(model, "pi", G[::-1], "physical")
     assert np.array_equal(df["itae"].to_numpy(), df2["itae"].to_numpy()[::-1], equal_nan=True)
