@@ -410,6 +410,20 @@ def _poly_d(coef, K, x):
 
 
 @jit
+def _poly_fd(coef, K, x):
+    """p(x) and p'(x) side by side: two independent Horner chains of K multiply-adds, so the pair costs one
+    chain's latency. Each gets the same operations as :func:`_poly` and :func:`_poly_d`, so the same bits."""
+    v = coef[K]
+    d = K * coef[K]
+    for k in range(K - 1, 0, -1):
+        v = v * x + coef[k]
+        d = d * x + k * coef[k]
+    if K > 0:
+        v = v * x + coef[0]
+    return v, d
+
+
+@jit
 def _poly_root(coef, K, lo, hi, x0):
     """Root of a polynomial bracketed by p(lo) < 0 <= p(hi): safeguarded Newton from ``x0`` in (lo, hi].
 
@@ -422,7 +436,7 @@ def _poly_root(coef, K, lo, hi, x0):
     """
     x = x0
     for _ in range(100):
-        f = _poly(coef, K, x)
+        f, d = _poly_fd(coef, K, x)  # the slope with the value: the same latency
         if f >= 0.0:
             hi = x
         else:
@@ -430,7 +444,6 @@ def _poly_root(coef, K, lo, hi, x0):
         tol = 1e-15 * max(1.0, hi)
         if hi - lo <= tol:
             return hi
-        d = _poly_d(coef, K, x)
         xn = x - f / d if d != 0.0 else 0.5 * (lo + hi)
         if abs(xn - x) <= tol:
             xn = x - 0.5 * tol if f >= 0.0 else x + 0.5 * tol
