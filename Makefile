@@ -68,6 +68,7 @@ bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one 
 	$(PY) bench/bench_kernel.py
 	$(PY) bench/bench_step.py
 	$(PY) bench/bench_analyses.py
+	$(PY) bench/bench_compile.py
 
 # ---------------------------------------------------------------------------------------------------------------
 # The report: model file and code -> campaigns -> tables -> figures -> report.md / report.html.

@@ -17,6 +17,11 @@ decoration, so other numba code in the process is not affected. A changed
 source gets a new folder (the first run compiles again); the folders of older
 versions are pruned to the :data:`KEEP_VERSIONS` used last.
 
+Importing this module also makes numba's inliner (``inline="always"``, which
+the kernel's pieces use) faster, with the same result (:func:`_faster_inlining`;
+``bench/bench_compile.py`` times the kernel's first compile with and without it).
+``BACKLASH_STUDY_NUMBA_INLINER=plain`` in the environment leaves numba's own.
+
 Examples
 --------
 >>> from study.jitcache import njit
@@ -27,20 +32,26 @@ Examples
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import copy
 import hashlib
 import os
 import re
 import shutil
 import tempfile
+import types
 from functools import cache
 from pathlib import Path
 
 import numba as nb
+from numba.core import inline_closurecall
 from numba.misc.appdirs import AppDirs
 
 PACKAGE = Path(__file__).resolve().parent
 KEEP_VERSIONS = 4  # cache folders kept per module: this version and the three used before it
+INLINER_ENV = "BACKLASH_STUDY_NUMBA_INLINER"  # "plain": numba's own inliner (_faster_inlining)
+_COMPILES_KEPT = 8  # compiles (nested ones included) whose inlined IR the inliner keeps (_faster_inlining)
 _IMPORT = re.compile(r"^\s*from \.(\w+) import|^\s*from \. import ([\w, ]+)", re.M)
 
 
@@ -116,3 +127,61 @@ def _cache_dir(folder: str):
         yield
     finally:
         nb.config.CACHE_DIR = before
+
+
+# --------------------------------------------------------------------------
+# numba's inliner, made faster with the same result
+
+
+def _faster_inlining() -> bool:
+    """Mend two costs of numba's inliner that grow with the inlined code (numba 0.68, ``InlineWorker``); returns
+    whether it was applied.
+
+    - ``inline_ir`` deep-copies a callee's IR block by block, each with a memo of its own, so the callee's
+      scope (every variable) is copied once per block, twice per call site: 127 of the 291 s of a profiled
+      first compile. Here one memo serves all the copies of one call site, so each object is copied once
+      there (the copies are then as before: the callee's blocks share one scope).
+    - ``inline_function`` rebuilds the callee's IR from its bytecode at each call site, its own inlining
+      included. Here the IR is built once per callee and compile (numba's flags object), and each call site
+      inlines a copy of it, as before.
+
+    The compiled code is the same (the kernel's results keep their bits; tests/test_jitcache.py). Another
+    numba, or :data:`INLINER_ENV` set to ``plain``, is left as it is.
+    """
+    worker = getattr(inline_closurecall, "InlineWorker", None)
+    if (not nb.__version__.startswith("0.68.") or worker is None or getattr(worker, "_study_faster", False)
+            or os.environ.get(INLINER_ENV, "").strip().lower() == "plain"):
+        return False
+    copies = []  # the memo of the call site being inlined
+    inline_ir = worker.inline_ir
+
+    def deepcopy(x, memo=None):
+        return copy.deepcopy(x, copies[-1] if memo is None and copies else memo)
+
+    def shared_copies(self, *args, **kwargs):
+        copies.append({})
+        try:
+            return inline_ir(self, *args, **kwargs)
+        finally:
+            copies.pop()
+
+    built = collections.OrderedDict()  # id of numba's flags of a compile -> (the flags, {function: untyped IR})
+
+    def inline_function(self, caller_ir, block, i, function, arg_typs=None):
+        flags, irs = built.get(id(self.flags), (None, None))
+        if flags is not self.flags:  # a new compile (kept with its flags, so that their id stays theirs)
+            flags, irs = built[id(self.flags)] = (self.flags, {})
+            while len(built) > _COMPILES_KEPT:
+                built.popitem(last=False)
+        if function in irs:
+            self.flags.enable_ssa = False  # as run_untyped_passes leaves it
+        else:
+            irs[function] = self.run_untyped_passes(function)
+        return self.inline_ir(caller_ir, block, i, irs[function], function.__code__.co_freevars, arg_typs=arg_typs)
+
+    inline_closurecall.copy = types.SimpleNamespace(deepcopy=deepcopy, copy=copy.copy)  # the module's use of copy
+    worker.inline_ir, worker.inline_function, worker._study_faster = shared_copies, inline_function, True
+    return True
+
+
+_faster_inlining()

@@ -78,3 +78,39 @@ def test_an_unusable_cache_setting_falls_back_to_a_usable_folder(tmp_path, monke
     monkeypatch.setattr(jitcache, "AppDirs", lambda *a, **k: type("D", (), {"user_cache_dir": str(tmp_path / "user")}))
     folder = jitcache.cache_folder.__wrapped__("routh")
     assert folder.startswith(str(tmp_path / "user") + os.sep) and os.path.isdir(folder)
+
+
+def test_the_faster_inliner_builds_each_inlined_function_once_a_compile_with_the_same_results(monkeypatch):
+    from numba.core.inline_closurecall import InlineWorker
+
+    assert jitcache._faster_inlining() is False  # applied once, at import, under the pinned numba
+    assert InlineWorker._study_faster
+    builds = []
+    run_untyped_passes = InlineWorker.run_untyped_passes
+
+    def counted(self, func, enable_ssa=False):
+        builds.append(func.__name__)
+        return run_untyped_passes(self, func, enable_ssa)
+
+    monkeypatch.setattr(InlineWorker, "run_untyped_passes", counted)
+
+    @numba.njit(inline="always")
+    def leaf(x):
+        y = 0.0
+        for k in range(3):
+            y += x * k + 0.1
+        return y
+
+    @numba.njit(inline="always")
+    def mid(x):
+        return leaf(x) * leaf(2.0 * x) - leaf(3.0 * x)
+
+    @numba.njit
+    def top(x):
+        return mid(x) + mid(x + 1.0) / 3.0 + leaf(x)
+
+    values = [top(x) for x in (0.3, -1.7, 12.5)]
+    # numba alone builds mid twice and leaf seven times (each call site, and again inside each copy of mid)
+    assert sorted(builds) == ["leaf", "mid"]
+    # the same operations in the same order as in Python: the same bits (py_func compiles mid and leaf apart)
+    assert values == [top.py_func(x) for x in (0.3, -1.7, 12.5)]
