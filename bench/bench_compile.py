@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from study.atomic import atomic_write  # noqa: E402
 from study.jitcache import INLINER_ENV  # noqa: E402
 
-CHILD = "from study import engine; engine._kernel_loaded = True; engine.compile_kernel()"  # here, not in a grandchild
+CHILD = "from study.engine import compile_kernel; compile_kernel()"  # it compiles in this child, not a grandchild
 INLINERS = {"numba's own": "plain", "mended (study.jitcache)": ""}
 
 

@@ -394,25 +394,9 @@ def _wl_curvature(A, B, s, xd, du0, du1):
 
 
 @jit
-def _poly(coef, K, x):
-    v = coef[K]
-    for k in range(K - 1, -1, -1):
-        v = v * x + coef[k]
-    return v
-
-
-@jit
-def _poly_d(coef, K, x):
-    v = K * coef[K]
-    for k in range(K - 1, 0, -1):
-        v = v * x + k * coef[k]
-    return v
-
-
-@jit
 def _poly_fd(coef, K, x):
-    """p(x) and p'(x) side by side: two independent Horner chains of K multiply-adds, so the pair costs one
-    chain's latency. Each gets the same operations as :func:`_poly` and :func:`_poly_d`, so the same bits."""
+    """p(x) and p'(x) of ``coef[:K + 1]`` by Horner, the two recurrences side by side: they are independent
+    chains of K multiply-adds, so the pair costs one chain's latency."""
     v = coef[K]
     d = K * coef[K]
     for k in range(K - 1, 0, -1):
@@ -464,7 +448,7 @@ def _poly_at(coef, K, pts, n):
     The n Horner recurrences run side by side: one after the other, each is a
     chain of K dependent multiply-adds (K is 27 in the play), and the search's
     time was that latency. Each point gets the same operations as
-    :func:`_poly` and :func:`_poly_d`, so the same bits.
+    :func:`_poly_fd`, so the same bits.
     """
     for q in range(n):
         pts[PTS + q] = coef[K]
@@ -522,12 +506,12 @@ def _first_crossing(coef, K, dmax, eps, pts):
             lo, hi = xp, x
             for _ in range(50):
                 mid = 0.5 * (lo + hi)
-                if _poly_d(coef, K, mid) > 0.0:
+                if _poly_fd(coef, K, mid)[1] > 0.0:
                     lo = mid
                 else:
                     hi = mid
             xm = 0.5 * (lo + hi)
-            if _poly(coef, K, xm) >= 0.0:
+            if _poly_fd(coef, K, xm)[0] >= 0.0:
                 return _poly_root(coef, K, xp, xm, xm)
     return -1.0
 
