@@ -1,7 +1,6 @@
 """Properties of the exact engine that need no oracle."""
 
 import dataclasses
-import os
 
 import numpy as np
 import pytest
@@ -240,36 +239,20 @@ def test_a_slots_rows_are_its_maps_and_guards_in_the_lanes_layout(variant):
         np.testing.assert_array_equal(R[k.L_WLB:k.L_WLB + 2], M.WLB[s])
 
 
-_BITS_CODE = """
-import sys
-import numpy as np
-import study
-from study.engine import ExactEngine, kernel_is_cached
-model = study.load_model()
-G = np.array(model.published_gains) * np.random.default_rng(2024).uniform(0.7, 1.3, size=(16, 4))
-sc = study.Scenario.from_model(model, variant="feedback", backlash_model="physical", horizon=5.0)
-was_cached = kernel_is_cached()
-acc = ExactEngine.run_many(model, sc, G)[0]
-np.save(sys.argv[1], acc)
-print(was_cached, kernel_is_cached())
-"""
-
-
 @pytest.mark.slow
-def test_a_process_that_compiles_the_kernel_gets_the_bits_of_one_that_finds_it_cached(tmp_path):
+def test_a_process_that_compiles_the_kernel_gets_the_bits_of_one_that_finds_it_cached(cold_wheel, tmp_path):
     # a fresh compile and a cached load differed in the last bits (gain set 15 of these: engine.use_cached_kernel);
-    # a process on an empty cache must give the bits of one after it (about 1.5 min: the kernel's cold compile)
+    # a process on an empty cache must give the bits of one after it. The first is the installed wheel's cold
+    # start (tests/coldstart.py, run beside the suite: the kernel's first compile), the second runs here
     import subprocess
-    import sys
 
-    out = tmp_path / "acc.npy"
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    r = subprocess.run([sys.executable, "-c", _BITS_CODE, str(out)], env=env, capture_output=True, text=True,
-                       timeout=900)
+    from coldstart import BITS_CODE
+
+    cold = cold_wheel["bits"]
+    assert cold["returncode"] == 0, cold["stderr"]
+    assert cold["stdout"].split() == ["False", "True"]  # it found no kernel, and ran the cached one
+    r = subprocess.run([cold_wheel["python"], "-c", BITS_CODE, str(tmp_path / "acc.npy")], cwd=cold_wheel["work"],
+                       env=cold_wheel["env"], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert r.stdout.split() == ["False", "True"]  # it found no kernel, and ran the cached one
-    fresh = np.load(out)
-    r2 = subprocess.run([sys.executable, "-c", _BITS_CODE, str(tmp_path / "acc2.npy")], env=env, capture_output=True,
-                        text=True, timeout=900)
-    assert r2.stdout.split() == ["True", "True"]
-    np.testing.assert_array_equal(fresh, np.load(tmp_path / "acc2.npy"))
+    assert r.stdout.split() == ["True", "True"]
+    np.testing.assert_array_equal(np.load(cold_wheel["acc_cold"]), np.load(tmp_path / "acc.npy"))

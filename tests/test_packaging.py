@@ -2,21 +2,18 @@
 the pins agree with requirements.lock, and an installed wheel runs from any folder (issue 10)."""
 
 import ast
-import importlib.util
 import json
 import os
 import re
-import shutil
 import stat
 import subprocess
 import sys
-import sysconfig
 import tomllib
-import venv
 import zipfile
 from pathlib import Path
 
 import pytest
+from coldstart import build_wheel
 
 import study
 from study.atomic import atomic_write, atomic_write_text, current_umask
@@ -98,33 +95,13 @@ def test_runtime_imports_are_declared():
     assert not missing, f"imported but not in pyproject.toml: {missing}"
 
 
-def _build_isolation_args() -> list[str]:
-    """``--no-build-isolation`` when this interpreter can build the wheel itself (fast, offline), else ``[]``."""
-    spec = PYPROJECT["build-system"]["requires"]
-    try:
-        import setuptools
-    except ImportError:
-        return []
-    version = tuple(int(x) for x in re.findall(r"\d+", setuptools.__version__)[:2])
-    need = tuple(int(x) for x in re.search(r"setuptools>=([\d.]+)", " ".join(spec)).group(1).split(".")[:2])
-    # setuptools before 70.1 needs the wheel package for bdist_wheel
-    has_bdist_wheel = version >= (70, 1) or importlib.util.find_spec("wheel") is not None
-    return ["--no-build-isolation"] if version >= need and has_bdist_wheel else []
-
-
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     """The project's wheel, built from a copy of the sources (no build/ left in the checkout)."""
-    src = tmp_path_factory.mktemp("src")
-    for name in ("pyproject.toml", "README.md"):
-        shutil.copy2(ROOT / name, src / name)
-    shutil.copytree(ROOT / "study", src / "study", ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc"))
-    out = tmp_path_factory.mktemp("wheel")
-    cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", *_build_isolation_args(), "-w", str(out), str(src)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    (whl,) = out.glob("backlash_study-*.whl")
-    return whl
+    try:
+        return build_wheel(tmp_path_factory.mktemp("src"), tmp_path_factory.mktemp("wheel"))
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
 
 
 def test_wheel_holds_every_subpackage_and_the_default_model(wheel):
@@ -153,26 +130,16 @@ runpy.run_module("study", run_name="__main__", alter_sys=True)
 
 
 @pytest.mark.slow
-def test_installed_wheel_runs_from_any_folder(wheel, tmp_path):
-    """Install the wheel (no dependencies) into a fresh virtualenv whose only other path is this venv's
-    site-packages, read through a .pth file: the checkout's editable install (a finder started by a .pth
-    file of that site-packages) is then not active, so ``study`` can only come from the wheel."""
-    env_dir = tmp_path / "venv"
-    venv.create(env_dir, with_pip=False, symlinks=True)
-    python = env_dir / "bin" / "python"
-    site = Path(subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
-                               capture_output=True, text=True, check=True).stdout.strip())
-    (site / "project-deps.pth").write_text(sysconfig.get_path("purelib") + "\n")
-    proc = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-deps",
-                           "--no-index", str(wheel)], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    work = tmp_path / "elsewhere"
-    work.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
-    env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba")
+def test_installed_wheel_runs_from_any_folder(cold_wheel):
+    """The wheel installed in a virtualenv of its own (``coldstart.py``), run from a folder outside the
+    checkout, after its cold start compiled the kernel: ``study`` comes from the wheel, and so does the
+    default model; simulate, tune and campaign run without the extras."""
+    python, site, work = Path(cold_wheel["python"]), Path(cold_wheel["site"]), Path(cold_wheel["work"])
+    env_dir = python.parent.parent
 
     def run(*args):
-        p = subprocess.run([str(a) for a in args], cwd=work, env=env, capture_output=True, text=True, timeout=600)
+        p = subprocess.run([str(a) for a in args], cwd=work, env=cold_wheel["env"], capture_output=True, text=True,
+                           timeout=600)
         assert p.returncode == 0, f"{args}: {p.stderr[-2000:]}"
         return p.stdout
 
