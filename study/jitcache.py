@@ -17,10 +17,12 @@ decoration, so other numba code in the process is not affected. A changed
 source gets a new folder (the first run compiles again); the folders of older
 versions are pruned to the :data:`KEEP_VERSIONS` used last.
 
-Importing this module also makes numba's inliner (``inline="always"``, which
-the kernel's pieces use) faster, with the same result (:func:`_faster_inlining`;
-``bench/bench_compile.py`` times the kernel's first compile with and without it).
-``BACKLASH_STUDY_NUMBA_INLINER=plain`` in the environment leaves numba's own.
+Importing this module also makes two of numba's compile passes faster, with
+the same result: its inliner (``inline="always"``, which the kernel's pieces
+use; :func:`_faster_inlining`) and its SSA reconstruction (:func:`_faster_ssa`).
+``bench/bench_compile.py`` times the kernel's first compile with and without
+them. ``BACKLASH_STUDY_NUMBA_MENDS=plain`` in the environment leaves numba as
+it ships.
 
 Examples
 --------
@@ -45,12 +47,14 @@ from functools import cache
 from pathlib import Path
 
 import numba as nb
-from numba.core import inline_closurecall
+from numba.core import errors as numba_errors
+from numba.core import inline_closurecall, ir, ssa
+from numba.core.analysis import compute_cfg_from_blocks
 from numba.misc.appdirs import AppDirs
 
 PACKAGE = Path(__file__).resolve().parent
 KEEP_VERSIONS = 4  # cache folders kept per module: this version and the three used before it
-INLINER_ENV = "BACKLASH_STUDY_NUMBA_INLINER"  # "plain": numba's own inliner (_faster_inlining)
+MENDS_ENV = "BACKLASH_STUDY_NUMBA_MENDS"  # "plain": numba's own inliner and SSA pass (_faster_inlining, _faster_ssa)
 _COMPILES_KEPT = 8  # compiles (nested ones included) whose inlined IR the inliner keeps (_faster_inlining)
 _IMPORT = re.compile(r"^\s*from \.(\w+) import|^\s*from \. import ([\w, ]+)", re.M)
 
@@ -146,11 +150,10 @@ def _faster_inlining() -> bool:
       inlines a copy of it, as before.
 
     The compiled code is the same (the kernel's results keep their bits; tests/test_jitcache.py). Another
-    numba, or :data:`INLINER_ENV` set to ``plain``, is left as it is.
+    numba, or :data:`MENDS_ENV` set to ``plain``, is left as it is.
     """
     worker = getattr(inline_closurecall, "InlineWorker", None)
-    if (not nb.__version__.startswith("0.68.") or worker is None or getattr(worker, "_study_faster", False)
-            or os.environ.get(INLINER_ENV, "").strip().lower() == "plain"):
+    if not _may_mend() or worker is None or getattr(worker, "_study_faster", False):
         return False
     copies = []  # the memo of the call site being inlined
     inline_ir = worker.inline_ir
@@ -184,4 +187,67 @@ def _faster_inlining() -> bool:
     return True
 
 
+def _may_mend() -> bool:
+    """Under the pinned numba (0.68), unless :data:`MENDS_ENV` asks for numba as it ships."""
+    return nb.__version__.startswith("0.68.") and os.environ.get(MENDS_ENV, "").strip().lower() != "plain"
+
+
+def _faster_ssa() -> bool:
+    """Mend a cost of numba's SSA reconstruction that grows with the function's size times its reassigned
+    variables (numba 0.68, ``numba.core.ssa._run_ssa``); returns whether it was applied.
+
+    For each variable assigned more than once (hundreds in the inlined full step), numba rewrites every
+    block of the function twice, statement by statement (``_fresh_vars``, then ``_fix_ssa_vars``), though
+    only the blocks where that variable appears can change: 7 s of the full step's compile. Here the
+    blocks where each variable appears are found once, and only those are rewritten; each of the others
+    becomes a new block with the same statements, which is what numba's rewrite gives it. The rewritten
+    blocks see the same states in the same order, so the variables get the same new names and the IR is
+    the same (tests/test_jitcache.py compares it statement by statement).
+    """
+    if not _may_mend() or getattr(ssa, "_study_faster", False):
+        return False
+    run_block_rewrite, numba_run_ssa = ssa._run_block_rewrite, ssa._run_ssa
+    appears = []  # the labels where the variable being fixed appears
+
+    def block_rewrite(blocks, states, handler):
+        if not appears:
+            return run_block_rewrite(blocks, states, handler)
+        labels, out = appears[-1], {}
+        for label, blk in blocks.items():
+            if label in labels:
+                out.update(run_block_rewrite({label: blk}, states, handler))
+            else:
+                out[label] = ir.Block(scope=blk.scope, loc=blk.loc)
+                out[label].body = list(blk.body)
+        return out
+
+    def run_ssa(blocks):  # numba's _run_ssa, each violator's rewrites given the blocks where it appears
+        if not blocks:
+            return {}
+        cfg = compute_cfg_from_blocks(blocks)
+        df_plus = ssa._iterated_domfronts(cfg)
+        violators = ssa._find_defs_violators(blocks, cfg)
+        cache_list_vars = ssa._CacheListVars()
+        where = collections.defaultdict(set)
+        for label, blk in (blocks.items() if violators else ()):
+            for stmt in blk.body:
+                for var in cache_list_vars.get(stmt):
+                    where[var.name].add(label)
+        for varname in violators:
+            appears.append(where[varname])
+            try:
+                blocks, defmap = ssa._fresh_vars(blocks, varname)
+                blocks = ssa._fix_ssa_vars(blocks, varname, defmap, cfg, df_plus, cache_list_vars)
+            finally:
+                appears.pop()
+        if compute_cfg_from_blocks(blocks) != cfg:
+            raise numba_errors.CompilerError("CFG mutated in SSA pass")
+        return blocks
+
+    run_ssa.numba_own = numba_run_ssa  # numba's, for the comparison (it rewrites every block: appears is empty)
+    ssa._run_block_rewrite, ssa._run_ssa, ssa._study_faster = block_rewrite, run_ssa, True
+    return True
+
+
 _faster_inlining()
+_faster_ssa()

@@ -1,5 +1,6 @@
 """numba's cache follows every source a compiled function depends on (numba keys it by the function's own file)."""
 
+import copy
 import os
 import shutil
 
@@ -7,6 +8,7 @@ import numba
 import pytest
 
 from study import jitcache
+from study import kernel as kernel_module
 
 
 def _package_copy(tmp_path):
@@ -114,3 +116,55 @@ def test_the_faster_inliner_builds_each_inlined_function_once_a_compile_with_the
     assert sorted(builds) == ["leaf", "mid"]
     # the same operations in the same order as in Python: the same bits (py_func compiles mid and leaf apart)
     assert values == [top.py_func(x) for x in (0.3, -1.7, 12.5)]
+
+
+def _ssa_test_function(x, n):
+    # variables assigned in several branches and loops, read after them: SSA violators with phis to place
+    y, z, w = 0.0, 1.0, x
+    for k in range(n):
+        if k % 3 == 0:
+            y = y + x * k
+            w = w - y
+        elif k % 3 == 1:
+            z = z * 0.5 + y
+        else:
+            y, z = z, y
+        while w > 10.0:
+            w = w * 0.25
+    if y > z:
+        t = y - z
+    else:
+        t = z - y + w
+    return t + y * z - w
+
+
+def _statements(blocks):
+    """Each block's statements as text, phis with their incoming blocks and values."""
+    out = []
+    for label in sorted(blocks):
+        for stmt in blocks[label].body:
+            value = getattr(stmt, "value", None)
+            phi = (tuple(value.incoming_blocks), tuple(map(str, value.incoming_values))) \
+                if getattr(value, "op", None) == "phi" else None
+            out.append((label, str(stmt), phi))
+    return out
+
+
+@pytest.mark.parametrize("func", [_ssa_test_function, kernel_module.slow_step.py_func, kernel_module.full_step.py_func])
+def test_the_faster_ssa_pass_gives_numbas_ir(func):
+    from numba.core import ssa
+    from numba.core.compiler import run_frontend
+
+    assert jitcache._faster_ssa() is False  # applied once, at import, under the pinned numba
+    blocks = run_frontend(func).blocks
+    plain = copy.deepcopy(blocks)
+    mended = ssa._run_ssa(blocks)
+    assert _statements(mended) == _statements(ssa._run_ssa.numba_own(plain))
+    assert any(getattr(s, "value", None) is not None and getattr(s.value, "op", None) == "phi"
+               for b in mended.values() for s in b.body)  # the case that needs the rewrite's care
+
+
+def test_the_faster_ssa_pass_compiles_to_the_same_results():
+    f = numba.njit(_ssa_test_function)
+    assert [f(x, n) for x, n in ((0.3, 7), (-2.5, 12), (11.0, 30))] == \
+        [_ssa_test_function(x, n) for x, n in ((0.3, 7), (-2.5, 12), (11.0, 30))]
