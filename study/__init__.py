@@ -10,7 +10,7 @@ The pipeline, one module per stage::
     kernel      (numba, named pieces)      accumulator (SPEC metrics, every engine)
     engine      (exact, casadi by name)    casadi_engine (cross-check)
     simulation  (simulate / evaluate -> Response / DataFrame)
-    objective, ga, optimizers, run, campaign  (tuning, seeded and resumable)
+    objective, ga, optimizers, run, campaign  (tuning, seeded and resumable; workers: their processes)
     frequency, limit_cycle, robustness     (after the paper: margins, limit cycles, sweeps, Monte Carlo)
     robust_tuning, pareto                  (tuning over plant samples, with margins, multi-objective)
     report      (paper_gains, tables, figures, document: `make report`)

@@ -35,12 +35,11 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
 import platform
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
 from pathlib import Path
@@ -55,6 +54,7 @@ from .model_spec import load_model
 from .optimizers import OPTIMIZERS
 from .run import RESULT_COLUMNS, RunSpec, code_hash, execute_run, run_hash
 from .scenario import Scenario
+from .workers import worker_pool
 
 __all__ = ["RESULT_COLUMNS", "RunSpec", "parse_list", "parse_seeds", "run_campaign", "summarise"]
 
@@ -104,25 +104,6 @@ def _atomic_frame(df: pd.DataFrame, path: Path, kind: str) -> None:
         atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False), make_dirs=True)
     else:
         atomic_write(path, lambda tmp: df.to_csv(tmp, index=False), make_dirs=True)
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """Worker initializer: end this worker when the campaign's process dies, however it dies (even kill -9).
-
-    Linux's ``PR_SET_PDEATHSIG`` sends SIGKILL to the worker when its parent goes;
-    a parent that is already gone is caught by comparing the parent's pid.
-    Elsewhere the workers end when their task pipe closes.
-    """
-    if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
-
-        try:
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
-        except (OSError, AttributeError):
-            return
-        if os.getppid() != parent_pid:
-            os._exit(1)
 
 
 def _files(out: Path, key: str) -> tuple[Path, Path]:
@@ -397,24 +378,16 @@ def _run_specs(out: Path, specs, model, settings, workers, client, progress, gri
 
 
 def _run_local(workers: int, todo, settings, finished, out: Path) -> None:
-    """The runs on local worker processes that end with this one; a worker that dies is a ToolError."""
-    ex = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
+    """The runs on local worker processes that end with this one (:mod:`study.workers`); a worker that dies is a
+    ToolError. An interrupted campaign drops its queued runs: what finished is on disk, a rerun resumes."""
     try:
-        futs = {ex.submit(execute_run, s, settings): s for s in todo}
-        for fut in as_completed(futs):
-            finished(futs[fut], fut.result())
+        with worker_pool(workers) as ex:
+            futs = {ex.submit(execute_run, s, settings): s for s in todo}
+            for fut in as_completed(futs):
+                finished(futs[fut], fut.result())
     except BrokenProcessPool:
-        # wait for the executor's manager thread, which ends the other workers and closes its wake-up pipe: left
-        # running, it raced the interpreter's exit hook that writes to that pipe, and Python 3.11 printed an
-        # "Exception ignored ... Bad file descriptor" traceback after the one-line error (seen once in CI)
-        ex.shutdown(wait=True, cancel_futures=True)
         raise ToolError(f"a campaign worker process died (killed, or out of memory); the finished runs are in "
                         f"{out}, the same command resumes") from None
-    except BaseException:
-        # do not wait for the queued runs: what finished is on disk, a rerun resumes
-        ex.shutdown(wait=False, cancel_futures=True)
-        raise
-    ex.shutdown(wait=True)
 
 
 def _run_dask(client, todo, settings, finished) -> None:

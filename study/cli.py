@@ -346,7 +346,8 @@ def cmd_tune(args) -> int:
         print(f"{d['optimizer']} ({d['ga']}) seed {d['seed']}: {d['variant']}, {d['backlash_model']} "
               f"{d['backlash_deg']} deg")
         print(f"  gains kp {g['kp']:.4f} ki {g['ki']:.4f} kp1 {g['kp1']:.4f} kd1 {g['kd1']:.4f}")
-        print(f"  ITAE {d['itae']:.6g}  overshoot {d['overshoot_pct']:.3f} %  objective {d['objective']:.6g}")
+        print(f"  ITAE {_num(d['itae'], '.6g')}  overshoot {_num(d['overshoot_pct'], '.3f')} %  objective "
+              f"{d['objective']:.6g}" + ("  (unstable or diverged: the objective is a penalty)" if d.get("itae") is None else ""))
         print(f"  {d['n_simulations']} simulations in {d['wall_s']:.2f} s")
     return 0
 
@@ -469,8 +470,9 @@ def cmd_robustness(args) -> int:
     return 0
 
 
-def _num(v) -> str:
-    return "-" if v is None else f"{v:.4g}"
+def _num(v, spec: str = ".4g") -> str:
+    """``v`` formatted, or ``-`` where it is null (None or NaN: an unstable or diverged response's metric)."""
+    return "-" if v is None or v != v else format(v, spec)
 
 
 def _robustness_figure(d: dict):

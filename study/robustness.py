@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pandas as pd
@@ -52,6 +51,7 @@ from .objective import Objective
 from .plant import GAIN_NAMES
 from .scenario import Scenario, check_number
 from .simulation import check_gains, evaluate
+from .workers import worker_pool
 
 PLANT_PARAMS = tuple(PLANT_KEYS)  # Jm, Jl, bm, bl, k, b, Td, Tc
 BACKLASH = "backlash-deg"
@@ -429,7 +429,7 @@ def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread
         return _sample_rows(models, 0, scenario, sets, engine, limit_cycles)
     size = math.ceil(n / (4 * workers))  # a few chunks per worker: balanced when some plants simulate longer
     starts = range(0, n, size)
-    with ProcessPoolExecutor(max_workers=min(int(workers), len(starts))) as ex:
+    with worker_pool(min(int(workers), len(starts))) as ex:
         futures = [ex.submit(_sample_rows, models[s:s + size], s, scenario, sets, engine, limit_cycles) for s in starts]
         return pd.concat([f.result() for f in futures], ignore_index=True)
 

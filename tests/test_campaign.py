@@ -152,17 +152,22 @@ def test_seed_lists():
     assert parse_seeds("0-3,7,2") == [0, 1, 2, 3, 7]
 
 
-def _campaign_with_two_workers(tmp_path, stderr):
+def _campaign_with_two_workers(tmp_path, stderr, seeds="0-1"):
     """A long two-worker campaign started in its own session, once both workers run: (process, worker pids)."""
-    cmd = [sys.executable, "-m", "study", "campaign", "--seeds", "0-1", "--workers", "2", "--generations", "300",
+    cmd = [sys.executable, "-m", "study", "campaign", "--seeds", seeds, "--workers", "2", "--generations", "300",
            "--out", str(tmp_path / "c"), "--no-progress"]
+    return _with_two_workers(cmd, stderr)
+
+
+def _with_two_workers(cmd, stderr):
+    """``cmd`` started in its own session (a process group, as a terminal's job), once two workers of its run."""
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, text=True, start_new_session=True)
     deadline = time.time() + 60
     workers = []
     while time.time() < deadline and len(workers) < 2:
         time.sleep(0.5)
         workers = _children(proc.pid)
-    assert len(workers) >= 2, "the campaign did not start its two workers"
+    assert len(workers) >= 2, "the command did not start its two workers"
     return proc, workers
 
 
@@ -198,6 +203,46 @@ def test_kill_9_of_a_campaign_leaves_no_worker_behind(tmp_path):
     proc.wait()
     left = _survivors(workers)
     assert not left, f"workers {left} outlived the killed campaign"
+
+
+def _interrupted(proc, workers, group_signal=signal.SIGINT):
+    """Ctrl-C as a terminal sends it, to the whole process group: (seconds to the exit, stderr, survivors)."""
+    t = time.time()
+    os.killpg(proc.pid, group_signal)
+    try:
+        err = proc.communicate(timeout=120)[1]
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    return time.time() - t, err, _survivors(workers, wait_s=3.0)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pgrep -P")
+def test_ctrl_c_ends_a_campaign_and_its_workers_at_once_with_one_line(tmp_path):
+    # eight long runs on two workers: the workers, which took the group's SIGINT too, used to drop their run with a
+    # traceback of their own and go on with the queued ones, and the campaign waited for them (25 s in an audit)
+    proc, workers = _campaign_with_two_workers(tmp_path, stderr=subprocess.PIPE, seeds="0-7")
+    wall, err, left = _interrupted(proc, workers)
+    assert proc.returncode == 130 and err.strip().splitlines() == ["backlash-study: interrupted"], err
+    assert wall < 5.0, f"the interrupted campaign took {wall:.1f} s to end"
+    assert not left, f"workers {left} outlived the interrupted campaign"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+@pytest.mark.parametrize("how", ["kill -9", "ctrl-c"])
+def test_a_monte_carlo_on_two_workers_leaves_no_worker_behind(tmp_path, how):
+    cmd = [sys.executable, "-m", "study", "robustness", "--monte-carlo", "3000", "--limit-cycles", "--workers", "2",
+           "--json"]
+    proc, workers = _with_two_workers(cmd, stderr=subprocess.PIPE)
+    if how == "kill -9":
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        left = _survivors(workers)
+    else:
+        wall, err, left = _interrupted(proc, workers)
+        assert proc.returncode == 130 and err.strip().splitlines() == ["backlash-study: interrupted"], err
+        assert wall < 5.0, f"the interrupted Monte Carlo took {wall:.1f} s to end"
+    assert not left, f"workers {left} outlived the {how} of the Monte Carlo"
 
 
 def test_a_second_campaign_on_the_same_folder_stops_with_one_line(tmp_path, cli):

@@ -348,6 +348,18 @@ def test_diverged_text_output_says_when(capsys):
     assert "diverged at t = " in capsys.readouterr().out
 
 
+def test_tune_text_output_of_a_best_gain_set_without_metrics_says_so(capsys):
+    # every gain set of these bounds is unstable in the series loop: the best one has no ITAE, no overshoot
+    args = ["tune", "--variant", "series", "--lower", "40,90,5,0.4", "--upper", "50,100,6,0.6", "--generations", "1",
+            "--population", "6", "--horizon", "1"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "ITAE -  overshoot - %  objective 1e+07  (unstable or diverged: the objective is a penalty)" in out
+    assert main([*args, "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["itae"] is None and d["objective"] == 1e7
+
+
 def test_casadi_engine_says_nothing_on_stderr(capfd):
     for horizon in ("0.2", "0.3"):  # two integrators built: CasADi's event notice came once per integrator
         assert main(["simulate", "--engine", "casadi", "--horizon", horizon, "--json"]) == 0
