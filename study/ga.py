@@ -93,6 +93,9 @@ class GASettings:
             raise StudyError(f"GA mutation rate must be in [0, 1], got {self.mutation_rate}")
         if not 0.0 < self.selection_rate < 1.0:
             raise StudyError(f"GA selection rate must be in (0, 1), got {self.selection_rate}")
+        if self.reading == "matlab" and not 0 <= self.elite_count < self.population:
+            raise StudyError(f"GA elite count (matlab_elite_count) must be in [0, population), got {self.elite_count} "
+                             f"for a population of {self.population}")
         if not 0.0 <= self.crossover_fraction <= 1.0:
             raise StudyError(f"GA crossover fraction must be in [0, 1], got {self.crossover_fraction}")
         lo, hi = np.array(self.lower, float), np.array(self.upper, float)

@@ -68,6 +68,10 @@ PUBLISHED_KEYS = {
 BACKLASH_MODELS = ("none", "deadzone", "physical")
 STRING_KEYS = {"backlash.model", "ga.reading", "ga.initial"}
 LIST_KEYS = {"ga.lower", "ga.upper"}
+# counts: a whole number, never silently truncated
+INTEGER_KEYS = {"numerics.max_switches_per_step", "ga.population", "ga.generations", "ga.matlab_elite_count",
+                "ga.budget", "targets.ci_population", "targets.ci_generations", "targets.ci_seed"}
+META_KEYS = ("name", "title", "citation")  # [meta]: plain strings, no units
 GA_KEYS = {
     "reading": ("-", False), "population": ("-", True), "selection_rate": ("-", True),
     "mutation_rate": ("-", False), "generations": ("-", True), "lower": ("kp, ki, kp1, kd1", False),
@@ -229,7 +233,9 @@ def _entry(path: str, section: str, key: str, raw: Any, unit: str, positive: boo
         sources[f"{section}.{key}"] = str(raw["source"])
     if isinstance(value, str) and f"{section}.{key}" in STRING_KEYS:
         return value
-    if isinstance(value, list) and f"{section}.{key}" in LIST_KEYS:
+    if f"{section}.{key}" in LIST_KEYS:
+        if not isinstance(value, list):
+            raise StudyError(f"{where} must be a list of 4 numbers ({unit}), got {value!r}")
         return [_entry(path, section, f"{key}[{i}]", {"value": v, "unit": unit}, unit, positive, {})
                 for i, v in enumerate(value)]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -241,7 +247,23 @@ def _entry(path: str, section: str, key: str, raw: Any, unit: str, positive: boo
         raise StudyError(f"{where} must be > 0, got {value}")
     if not positive and value < 0:
         raise StudyError(f"{where} must be >= 0, got {value}")
+    if f"{section}.{key}" in INTEGER_KEYS and value != int(value):
+        raise StudyError(f"{where} must be a whole number, got {value}")
     return value
+
+
+def _meta(path: str, data: dict) -> dict:
+    """``[meta]``: the model's name, title and citation, each a string (all optional)."""
+    meta = data.get("meta", {})
+    if not isinstance(meta, dict):
+        raise StudyError(f"{path}: [meta] must be a table (name, title, citation), got {meta!r}")
+    unknown = set(meta) - set(META_KEYS)
+    if unknown:
+        raise StudyError(f"{path}: [meta] has unknown key(s) {sorted(unknown)}; allowed: {list(META_KEYS)}")
+    for key, value in meta.items():
+        if not isinstance(value, str):
+            raise StudyError(f"{path}: [meta] {key} must be a string, got {value!r}")
+    return meta
 
 
 def _section(path, data, section, keys, required, sources):
@@ -310,7 +332,7 @@ def load_model(path: str | Path | None = None) -> Model:
         divergence_bound=num.get("divergence_bound", Numerics.divergence_bound),
         max_switches_per_step=int(num.get("max_switches_per_step", Numerics.max_switches_per_step)),
     )
-    meta = data.get("meta", {})
+    meta = _meta(spath, data)
     return Model(
         name=str(meta.get("name", path.stem)),
         path=spath,

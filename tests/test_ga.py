@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 import study
+from study.errors import StudyError
 from study.ga import GASettings, run_ga
 from study.objective import CachedObjective, Objective
 from study.optimizers import OPTIMIZERS, run_optimizer
@@ -118,3 +119,11 @@ def test_two_switches_at_one_instant_do_not_break_a_run():
     # one instant; the delayed input then has a piece of zero length (once a ZeroDivisionError)
     res = run_ga(CachedObjective.for_model(MODEL, variant="pi"), GASettings.from_model(MODEL), 3)
     assert np.isfinite(res.objective) and res.metrics["overshoot_pct"] < 20
+
+
+@pytest.mark.parametrize("elite", [6, 100, -1])
+def test_a_matlab_elite_count_outside_the_population_is_refused(elite):
+    # a count of the whole population left no parents: a division by zero, then a GA of elites only
+    with pytest.raises(StudyError, match=r"elite count \(matlab_elite_count\) must be in \[0, population\)"):
+        GASettings(reading="matlab", population=6, elite_count=elite).validate()
+    GASettings(reading="matlab", population=6, elite_count=5).validate()

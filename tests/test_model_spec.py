@@ -39,6 +39,15 @@ def write(tmp_path, text):
         (("[scenario]", "[scenaro]"), r"unknown section\(s\) \['scenaro'\]"),
         (("Td = { value = 0.006, unit = \"s\", source = \"Table 1, actuator transport delay (6 ms)\" }\n", ""), r"missing \['Td'\]"),
         (("[plant]\n", "[plant\n"), r"not valid TOML"),
+        # found by a new user's audit: these ended in an internal error, or were read as something else
+        (('[meta]\nname = "paper"\ntitle = "Motion Control of Mechanical Systems with Backlash"\n'
+          'citation = "shared/paper/000_3db976d48acecc55.txt"\n', "meta = 5\n"), r"\[meta\] must be a table"),
+        (('name = "paper"', 'nmae = "paper"'), r"\[meta\] has unknown key\(s\) \['nmae'\]"),
+        (('name = "paper"', 'name = 5'), r"\[meta\] name must be a string"),
+        (("lower = { value = [0.01, 0.01, 0.01, 0.001],", "lower = { value = 0.5,"), r"\[ga\] lower must be a list"),
+        (("population = { value = 40,", "population = { value = 2.5,"), r"\[ga\] population must be a whole number"),
+        (("max_switches_per_step = { value = 16,", "max_switches_per_step = { value = 2.5,"),
+         r"\[numerics\] max_switches_per_step must be a whole number"),
     ],
 )
 def test_bad_model_files_are_rejected_naming_file_and_key(tmp_path, change, pattern):
