@@ -218,6 +218,9 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
         A scheduler that cannot be reached (before anything is written) or a worker that died.
     """
     model = load_model(model_path)
+    # a value given twice is one grid point: counted twice, it skewed the summary's medians and shares
+    variants, backlash_models, backlash_degs, plays, gas, optimizers, seeds = (tuple(dict.fromkeys(x)) for x in (
+        variants, backlash_models, backlash_degs, plays, gas, optimizers, seeds))  # 1 and 1.0 are one value
     for v, b, d, p in itertools.product(variants, backlash_models, backlash_degs, plays):
         Scenario.from_model(model, variant=v, backlash_model=b, backlash_deg=d, play=p, horizon=horizon, r0=r0)
     for g in gas:

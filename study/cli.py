@@ -89,14 +89,14 @@ def _bounds(text: str):
 # ---------------------------------------------------------------------------------------------- options
 
 
-def _add_scenario(p: argparse.ArgumentParser) -> None:
+def _add_scenario(p: argparse.ArgumentParser, horizon_help: str = "default 5") -> None:
     p.add_argument("--variant", default="pi", help=f"controller structure: {', '.join(VARIANTS)} (default pi)")
     p.add_argument("--backlash-model", default=None,
                    help=f"backlash model: {', '.join(BACKLASH_MODELS)} (default: the model file's, physical)")
     p.add_argument("--backlash-deg", type=_float, default=None, help="backlash size in degrees (default 1)")
     p.add_argument("--play", default="total", choices=["total", "half"],
                    help="reading of --backlash-deg: total play (alpha = deg/2, default) or half-play (alpha = deg)")
-    _add_run_settings(p)
+    _add_run_settings(p, horizon_help)
 
 
 def _add_load_step(p: argparse.ArgumentParser) -> None:
@@ -108,9 +108,9 @@ def _add_load_step(p: argparse.ArgumentParser) -> None:
                    help=f"when the load torque is applied, s (default {LOAD_STEP_TIME_S:g}; a multiple of the step h)")
 
 
-def _add_run_settings(p: argparse.ArgumentParser) -> None:
+def _add_run_settings(p: argparse.ArgumentParser, horizon_help: str = "default 5") -> None:
     lo, hi = R0_RANGE_RAD_S
-    p.add_argument("--horizon", type=_float, default=None, help="simulated time in s (default 5, at most 1e5)")
+    p.add_argument("--horizon", type=_float, default=None, help=f"simulated time in s ({horizon_help}, at most 1e5)")
     p.add_argument("--r0", type=_float, default=None, help=f"step amplitude in rad/s (default 1; {lo:g} to {hi:g})")
     p.add_argument("--model", default=None, help="model file (default models/paper.toml)")
 
@@ -192,7 +192,7 @@ def _add_analyses(sub) -> None:
 
     lc = add_command(sub, "limit-cycle", cmd_limit_cycle,
                      "limit cycles: describing-function prediction and a long exact simulation (SPEC section 9)")
-    _add_scenario(lc)
+    _add_scenario(lc, f"default {HORIZON_S:g}: the window is its last {WINDOW_S:g} s")
     lc.set_defaults(horizon=HORIZON_S)
     lc.add_argument("--gains", type=_gains, default=None, help=GAINS_HELP)
     lc.add_argument("--window", type=_float, default=WINDOW_S,
@@ -410,6 +410,10 @@ def cmd_limit_cycle(args) -> int:
 
         _save_figure(fig_describing_function_nyquist(model, sc.variant, args.gains, backlash_model=sc.backlash_model,
                                                      backlash_deg=sc.backlash_deg), plot)
+    gains = model.published_gains if args.gains is None else args.gains
+    from .plant import GAIN_NAMES
+
+    d = {**sc.as_dict(), "gains": dict(zip(GAIN_NAMES, map(float, gains))), **d}
     if args.json:
         print(json.dumps(d, allow_nan=False))
         return 0
@@ -423,6 +427,9 @@ def cmd_limit_cycle(args) -> int:
     if sim["sustained"]:
         print(f"  simulated: sustained, {sim['frequency_rad_s']:.5g} rad/s, amplitude {sim['amplitude_rad']:.4g} rad "
               f"(window {sim['window_s']})")
+    elif sim["diverged"]:
+        print(f"  simulated: diverged (|wm| or |wl| beyond the divergence bound) before the end of the {sc.horizon:g} "
+              "s horizon: no oscillation to measure")
     else:
         print(f"  simulated: no sustained oscillation (window {sim['window_s']})")
     return 0

@@ -287,9 +287,10 @@ class SimulatedCycle:
     diverged: bool
 
     def as_dict(self) -> dict:
-        """The SPEC section 9 object: ``sustained``, ``frequency_rad_s``, ``amplitude_rad``, ``window_s``."""
+        """The SPEC section 9 object: ``sustained``, ``frequency_rad_s``, ``amplitude_rad``, ``window_s``; and
+        ``diverged``, so that a response that left the divergence bound is not read as one that settled."""
         return {"sustained": self.sustained, "frequency_rad_s": self.frequency_rad_s,
-                "amplitude_rad": self.amplitude_rad, "window_s": list(self.window_s)}
+                "amplitude_rad": self.amplitude_rad, "window_s": list(self.window_s), "diverged": self.diverged}
 
 
 def spectral_peak(t: np.ndarray, x: np.ndarray, h: float) -> float:

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from study import run
-from study.campaign import parse_seeds, run_campaign
+from study.campaign import parse_seeds, run_campaign, summarise
 
 SMALL = {"population": 8, "generations": 3}
 GRID = dict(variants=("pi", "feedback"), seeds=(0, 1, 2), optimizers=("ga",), ga_overrides=SMALL, progress=False)
@@ -273,3 +273,11 @@ def test_the_code_hash_covers_what_computes_a_run_and_not_its_executors(tmp_path
         assert run.code_hash(copy) != run.code_hash(), name
         edited.write_text(before)
     assert "campaign" not in run.NUMERICAL_MODULES and "cli" not in run.NUMERICAL_MODULES
+
+
+def test_a_value_given_twice_is_one_grid_point(tmp_path):
+    # --variants pi,pi or --backlash-deg 1,1.0 gave two identical rows and a summary of 2 runs for one seed
+    df = run_campaign(tmp_path, variants=("pi", "pi"), backlash_degs=(1, 1.0), seeds=(0, 0), optimizers=("ga",),
+                      ga_overrides=SMALL, progress=False)
+    assert len(df) == 1 and summarise(df)["runs"].tolist() == [1]
+    assert json.loads((tmp_path / "manifest.json").read_text())["grid"]["variants"] == ["pi"]

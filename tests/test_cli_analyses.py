@@ -37,15 +37,31 @@ def test_simulate_load_step_json(capsys):
 
 def test_limit_cycle_json_shape_and_values(capsys):
     d = run_json(capsys, "limit-cycle", "--gains", RINGING, "--json")
-    assert set(d) == {"predicted", "simulated"}
+    assert {"predicted", "simulated", "variant", "backlash_model", "backlash_deg", "horizon_s", "gains"} <= set(d)
+    assert d["gains"] == dict(zip(("kp", "ki", "kp1", "kd1"), map(float, RINGING.split(","))))
+    assert d["simulated"]["diverged"] is False and d["horizon_s"] == 30.0
     assert all(set(c) == {"frequency_rad_s", "amplitude_rad", "stable"} for c in d["predicted"])
-    assert set(d["simulated"]) == {"sustained", "frequency_rad_s", "amplitude_rad", "window_s"}
+    assert set(d["simulated"]) == {"sustained", "frequency_rad_s", "amplitude_rad", "window_s", "diverged"}
     sim = d["simulated"]
     assert sim["sustained"] and sim["window_s"] == [20.0, 30.0]
     stable = [c for c in d["predicted"] if c["stable"]]
     assert len(stable) == 1
     assert stable[0]["frequency_rad_s"] == pytest.approx(sim["frequency_rad_s"], rel=5e-3)
     assert stable[0]["amplitude_rad"] == pytest.approx(sim["amplitude_rad"], rel=3e-2)
+
+
+def test_limit_cycle_of_a_diverging_loop_says_so(capsys):
+    # the series loop with Table 3's gains diverges in about 0.02 s: it used to read as "no sustained oscillation"
+    assert main(["limit-cycle", "--variant", "series", "--horizon", "1", "--window", "0.5"]) == 0
+    assert "simulated: diverged (|wm| or |wl| beyond the divergence bound)" in capsys.readouterr().out
+    d = run_json(capsys, "limit-cycle", "--variant", "series", "--horizon", "1", "--window", "0.5", "--json")
+    assert d["simulated"]["diverged"] is True and d["simulated"]["sustained"] is False
+
+
+def test_limit_cycle_help_gives_its_own_horizon(capsys):
+    with pytest.raises(SystemExit):
+        main(["limit-cycle", "--help"])
+    assert "default 30: the window is its last 10 s" in " ".join(capsys.readouterr().out.split())
 
 
 def test_limit_cycle_none_for_table3(capsys):

@@ -153,7 +153,7 @@ def test_report_has_the_spec_json_shape(model):
     report = lc.limit_cycle_report(model, "pi", _gains(1.2), "physical", 1.0, horizon=30.0, window=10.0)
     assert set(report) == {"predicted", "simulated"}
     assert all(set(c) == {"frequency_rad_s", "amplitude_rad", "stable"} for c in report["predicted"])
-    assert set(report["simulated"]) == {"sustained", "frequency_rad_s", "amplitude_rad", "window_s"}
+    assert set(report["simulated"]) == {"sustained", "frequency_rad_s", "amplitude_rad", "window_s", "diverged"}
     assert report["simulated"]["window_s"] == [20.0, 30.0]
     assert json.loads(json.dumps(report)) == report  # plain JSON types only
 
