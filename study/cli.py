@@ -504,11 +504,14 @@ def cmd_margins(args) -> int:
     plot = _plot_output(args.plot)
     exact = frequency.margins(model.plant, sc.variant, gains)
     pade = linear.margins(model.plant, sc.variant, gains)
+    stable = bool(linear.stable_mask(model.plant, sc.variant, [gains])[0])
+    if not stable:  # no delay keeps an unstable loop stable: a "margin" there would read as a safe distance
+        exact["delay_margin_s"] = pade["delay_margin_s"] = float("nan")
     if plot:
         from .report.margin_figures import fig_loop_bode
 
         _save_figure(fig_loop_bode(model.plant, sc.variant, gains), plot)
-    d = {"variant": sc.variant, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, gains))),
+    d = {"variant": sc.variant, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, gains))), "stable": stable,
          "exact_delay": {k: json_value(v) for k, v in exact.items()},
          f"pade_{linear.PADE_ORDER}": {k: json_value(v) for k, v in pade.items()}}
     if args.json:
@@ -516,8 +519,11 @@ def cmd_margins(args) -> int:
         return 0
     print(f"{sc.variant}: margins of the contact loop cut at the motor-speed measurement (delay exact | Pade "
           f"{linear.PADE_ORDER})")
+    if not stable:
+        print("  the closed contact loop is unstable (SPEC's linear test): the margins say how far past the "
+              "boundary it is; no delay margin")
     for k, v in exact.items():
-        print(f"  {k:24s} {v:12.6g}" + (f" | {pade[k]:.6g}" if k in pade else ""))
+        print(f"  {k:24s} {_num(v, '12.6g'):>12s}" + (f" | {_num(pade[k], '.6g')}" if k in pade else ""))
     return 0
 
 

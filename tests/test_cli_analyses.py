@@ -126,3 +126,14 @@ def test_pareto_json_front_is_non_dominated_and_seeded(capsys, tmp_path):
 def test_margins_plot_is_an_svg(capsys, tmp_path):
     assert main(["margins", "--variant", "feedback", "--plot", str(tmp_path / "bode.svg")]) == 0
     assert (tmp_path / "bode.svg").read_bytes().lstrip().startswith(b"<?xml")
+
+
+def test_margins_of_an_unstable_loop_give_no_delay_margin(capsys):
+    # the series loop with Table 3's gains is unstable (GM -3.9 dB): its "delay margin" of 0.111 s read as safe
+    d = run_json(capsys, "margins", "--variant", "series", "--json")
+    assert d["stable"] is False and d["exact_delay"]["gain_margin_db"] < 0
+    assert d["exact_delay"]["delay_margin_s"] is None and d["pade_5"]["delay_margin_s"] is None
+    assert main(["margins", "--variant", "series"]) == 0
+    assert "the closed contact loop is unstable" in capsys.readouterr().out
+    d = run_json(capsys, "margins", "--json")
+    assert d["stable"] is True and d["exact_delay"]["delay_margin_s"] > 0
