@@ -60,6 +60,8 @@ def _reason(path: Path, exc: OSError) -> str:
             if p.exists() and not p.is_dir():
                 return f"{p} is a file, not a folder"
     if exc.errno == errno.ENOENT:
+        if _folder(path).is_dir():  # /proc and the like: a folder that takes no new files
+            return f"folder {_folder(path)} takes no new files ({exc.strerror})"
         return f"folder {_folder(path)} does not exist"
     if exc.errno in (errno.EACCES, errno.EPERM):
         return f"folder {_folder(path)} is not writable ({exc.strerror})"

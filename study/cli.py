@@ -115,13 +115,14 @@ def _add_run_settings(p: argparse.ArgumentParser, horizon_help: str = "default 5
     p.add_argument("--model", default=None, help="model file (default models/paper.toml)")
 
 
-def _add_ga_knobs(p) -> None:
-    """Table 2's knobs and the search bounds, overriding the model file's ``[ga]``."""
+def _add_ga_knobs(p, rates: bool = True) -> None:
+    """Table 2's knobs and the search bounds, overriding the model file's ``[ga]`` (the rates: the GA's only)."""
     p.add_argument("--population", type=int, default=None, help="override the GA population (Table 2: 40)")
     p.add_argument("--generations", type=int, default=None, help="override the GA generations (Table 2: 100)")
-    p.add_argument("--mutation-rate", type=_float, default=None, help="override the mutation rate (Table 2: 0.2)")
-    p.add_argument("--selection-rate", type=_float, default=None,
-                   help="override the selection rate, the share kept each generation (Table 2: 0.5; haupt reading)")
+    if rates:
+        p.add_argument("--mutation-rate", type=_float, default=None, help="override the mutation rate (Table 2: 0.2)")
+        p.add_argument("--selection-rate", type=_float, default=None,
+                       help="override the selection rate, the share kept each generation (Table 2: 0.5; haupt reading)")
     p.add_argument("--lower", type=_bounds, default=None, metavar="KP,KI,KP1,KD1",
                    help="lower search bounds (default: the model file's [ga] lower)")
     p.add_argument("--upper", type=_bounds, default=None, metavar="KP,KI,KP1,KD1",
@@ -130,8 +131,9 @@ def _add_ga_knobs(p) -> None:
 
 def ga_overrides(args) -> dict:
     """The GASettings overrides of the parsed options (None: the model file's value)."""
-    return {"population": args.population, "generations": args.generations, "mutation_rate": args.mutation_rate,
-            "selection_rate": args.selection_rate, "lower": args.lower, "upper": args.upper}
+    return {"population": args.population, "generations": args.generations,
+            "mutation_rate": getattr(args, "mutation_rate", None), "selection_rate": getattr(args, "selection_rate", None),
+            "lower": args.lower, "upper": args.upper}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -231,7 +233,7 @@ def _add_analyses(sub) -> None:
     pa.add_argument("--against", default="overshoot", choices=["overshoot", "delay-margin"],
                     help="the second objective (default overshoot)")
     pa.add_argument("--gains", type=_gains, default=None, help="a gain set to place on the front (default Table 3)")
-    _add_ga_knobs(pa)
+    _add_ga_knobs(pa, rates=False)  # NSGA-II has its own operators
     pa.add_argument("--seed", type=int, default=0, help="NSGA-II's seed (default 0)")
     pa.add_argument("--json", action="store_true", help="print one JSON object: the front and the placed gain set")
     pa.add_argument("--plot", metavar="FILE.png", help="the front, the gain set marked")
@@ -267,6 +269,10 @@ def cmd_simulate(args) -> int:
     if args.plot is not None and Path(args.plot).suffix.lstrip(".").lower() not in PLOT_FORMATS:
         raise StudyError(f"--plot {args.plot}: the extension names the format; use .png, .svg or .pdf")
     csv, plot = _output(args.csv, "--csv"), _output(args.plot, "--plot")
+    if csv and plot and Path(csv).resolve() == Path(plot).resolve():
+        raise StudyError(f"--csv and --plot name the same file {args.csv}; give each its own")
+    if args.load_step_time is not None and args.load_step is None:
+        raise StudyError("--load-step-time needs --load-step NM (the torque); without it there is no load step")
     model = load_model(args.model)
     # the metrics alone need memory that does not grow with the horizon; the trajectory only for a file
     resp = simulate(model, gains=args.gains, scenario=_scenario(args, model), engine=args.engine,
@@ -325,6 +331,7 @@ def cmd_tune(args) -> int:
     if args.seed < 0:
         raise StudyError(f"--seed must be >= 0 (it seeds numpy's SeedSequence), got {args.seed}")
     _check_budget(args.budget, [args.optimizer])
+    _check_ga_only(args, [args.optimizer])
     history = _output(args.history, "--history")
     model = load_model(args.model)
     settings = GASettings.from_model(model, reading=args.ga, **ga_overrides(args))
@@ -352,6 +359,14 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def _check_ga_only(args, optimizers) -> None:
+    """The GA's own options with a baseline optimiser only: they would be ignored (and --ga reported as used)."""
+    given = [flag for flag, v in (("--ga", args.ga), ("--mutation-rate", args.mutation_rate),
+                                  ("--selection-rate", args.selection_rate)) if v is not None]
+    if given and "ga" not in optimizers:
+        raise StudyError(f"{', '.join(given)} belong to the GA; --optimizer {','.join(optimizers)} does not use them")
+
+
 def cmd_campaign(args) -> int:
     from .campaign import parse_list, parse_seeds, run_campaign, summarise
     from .model_spec import load_model
@@ -364,6 +379,7 @@ def cmd_campaign(args) -> int:
         raise StudyError(f"--backlash-deg must be numbers, got {args.backlash_deg!r}") from None
     optimizers = parse_list(args.optimizer, name="optimizer")
     _check_budget(args.budget, optimizers)
+    _check_ga_only(args, optimizers)
     check_r0(model.r0 if args.r0 is None else args.r0)
     df = run_campaign(
         args.out, args.model, variants=parse_list(args.variants, name="variants"),
@@ -446,7 +462,8 @@ def cmd_robustness(args) -> int:
         raise StudyError(f"--seed must be >= 0, got {args.seed}")
     if args.workers < 1:
         raise StudyError(f"--workers must be >= 1, got {args.workers}")
-    for flag, given in (("--spread", args.spread is not None), ("--limit-cycles", args.limit_cycles)):
+    for flag, given in (("--spread", args.spread is not None), ("--limit-cycles", args.limit_cycles),
+                        ("--workers", args.workers != 1)):
         if args.monte_carlo is None and given:
             raise StudyError(f"{flag} belongs to --monte-carlo N; give both, or use --sweep")
     d = robustness_report(model, None, args.gains, sweep_spec=args.sweep, monte_carlo_n=args.monte_carlo,
@@ -498,6 +515,11 @@ def cmd_margins(args) -> int:
     from .model_spec import load_model
     from .robustness import json_value
 
+    unused = [flag for flag, v in (("--horizon", args.horizon), ("--r0", args.r0), ("--backlash-model", args.backlash_model),
+                                   ("--backlash-deg", args.backlash_deg)) if v is not None]
+    if unused or args.play != "total":
+        raise StudyError(f"{', '.join(unused) or '--play'}: the margins are the linear contact loop's, with no "
+                         "backlash, horizon or step in them; leave these out")
     model = load_model(args.model)
     sc = _scenario(args, model)
     gains = model.published_gains if args.gains is None else args.gains

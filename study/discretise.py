@@ -96,7 +96,7 @@ def delay_steps(Td: float, h: float) -> int:
     return m
 
 
-def _taylor_degree(Mh: np.ndarray, E: np.ndarray) -> int:
+def _taylor_degree(Mh: np.ndarray, E: np.ndarray, h: float) -> int:
     """Degree after which every term of the series of exp(M h) is below ``TAYLOR_TOL`` of exp(M h).
 
     Measured on the actual terms: a norm bound would be very pessimistic here
@@ -104,11 +104,16 @@ def _taylor_degree(Mh: np.ndarray, E: np.ndarray) -> int:
     """
     scale = float(np.abs(E).max())
     term = np.eye(Mh.shape[0])
-    for k in range(1, 120):
-        term = term @ Mh / k
-        if float(np.abs(term).max()) < TAYLOR_TOL * scale:
-            return k + 2
-    raise StudyError("the step h is too large for the Taylor series of the mode maps; reduce [numerics] h")
+    with np.errstate(over="ignore", invalid="ignore"):  # a plant far too stiff for h: the error below says so
+        for k in range(1, 120):
+            term = term @ Mh / k
+            top = float(np.abs(term).max())
+            if not np.isfinite(top):
+                break
+            if top < TAYLOR_TOL * scale:
+                return k + 2
+    raise StudyError(f"the engine's step h = {h:g} s is too large for the Taylor series of this plant's mode maps; "
+                     "reduce the model file's [numerics] h (h_pi for the pi variant)")
 
 
 def _share_contact(out, K, ng, target, rows) -> None:
@@ -173,7 +178,7 @@ def _mode_block(mats, n, h, r0, load_nm, Jl):
         out["GamH"][s, :, NC:2 * NC] = E[:n, ib:ic] @ HERMITE5
         out["aff"][s] = E[:n, ic]
         out["A"][s], out["B"][s], out["c"][s] = mm.A, mm.B, c
-        K[s] = _taylor_degree(M * h, E)
+        K[s] = _taylor_degree(M * h, E, h)
         out["Ts_row"][s], out["Ts0"][s] = mm.Ts_row, mm.Ts0
         ng[s] = len(mm.targets)
         for i, tg in enumerate(mm.targets):

@@ -138,7 +138,7 @@ def _setup_for(plant, numerics, scenario):
     n_steps = max(1, math.ceil(scenario.horizon / h - 1e-9))
     if n_steps > MAX_STEPS:
         raise StudyError(f"horizon {scenario.horizon:g} s is {n_steps:.3g} steps of {h:g} s, above the limit of "
-                         f"{MAX_STEPS:.0e}; shorten --horizon")
+                         f"{MAX_STEPS:.0e}; shorten --horizon (or the model file's [scenario] horizon)")
     D, M, T = _maps(tuple(float(v) for v in p), scenario.dynamics, h, scenario.r0, scenario.load_step_nm)
     k_load = _load_step_index(scenario, h)
     slot0 = 2 if scenario.dynamics == "none" else 1

@@ -167,7 +167,8 @@ def margins_from_response(response, omega) -> dict:
         return response(np.array([x]))[0]
 
     wpc = real_axis_crossings(response, w)
-    mag = np.log(np.abs(L))
+    with np.errstate(divide="ignore"):  # |L| = 0 (zero gains): log -inf, no crossing there
+        mag = np.log(np.abs(L))
     idx = np.nonzero(np.sign(mag[:-1]) != np.sign(mag[1:]))[0]
     wgc = np.array([brentq(lambda x: np.log(np.abs(at(x))), w[i], w[i + 1], xtol=1e-12, rtol=1e-14) for i in idx])
     out = dict.fromkeys(MARGIN_KEYS, float("inf"))

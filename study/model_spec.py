@@ -84,6 +84,7 @@ TARGET_KEYS = {
     "ci_population": ("-", True), "ci_generations": ("-", True), "ci_seed": ("-", False),
     "ci_itae_max": ("rad*s", True),
 }
+MAX_MODEL_BYTES = 1 << 20  # a model file is a few KiB; more is a wrong path (a device, a data file)
 SECTIONS = ("meta", "plant", "backlash", "scenario", "numerics", "published", "ga", "targets")
 
 
@@ -301,11 +302,17 @@ def load_model(path: str | Path | None = None) -> Model:
     StudyError
         With a one-line message naming the file and the key at fault.
     """
+    if path is not None and str(path).strip() == "":
+        raise StudyError("the model file's name is empty; pass a TOML file to --model (default models/paper.toml)")
     path = Path(path) if path is not None else PAPER_MODEL
     try:
-        blob = path.read_bytes()
+        with open(path, "rb") as fh:
+            blob = fh.read(MAX_MODEL_BYTES + 1)  # bounded: --model /dev/zero read until the memory ran out
     except OSError as exc:
         raise StudyError(f"cannot read model file {path}: {exc.strerror}; pass an existing TOML file to --model") from None
+    if len(blob) > MAX_MODEL_BYTES:
+        raise StudyError(f"{path} is larger than {MAX_MODEL_BYTES // 1024} KiB: not a model file (models/paper.toml "
+                         "is 6 KiB)")
     try:
         data = tomllib.loads(blob.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

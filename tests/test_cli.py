@@ -125,6 +125,18 @@ BAD_INPUT = [
     (["limit-cycle", "--variant", "cascade"], "unknown variant 'cascade'"),
     (["limit-cycle", "--plot", "{file}/p.png"], "precious.txt is a file, not a folder"),
     (["margins", "--gains", "1,2,3"], "--gains needs 4"),
+    # found by the seventeenth session's new-user audit: options that were taken and then ignored, wrong advice
+    (["margins", "--horizon", "3"], "--horizon: the margins are the linear contact loop's"),
+    (["margins", "--backlash-deg", "2", "--r0", "2"], "--r0, --backlash-deg: the margins are"),
+    (["pareto", "--mutation-rate", "0.9"], "unrecognized arguments: --mutation-rate"),
+    (["tune", "--optimizer", "de", "--ga", "matlab"], "--ga belong to the GA; --optimizer de does not use them"),
+    (["tune", "--optimizer", "nelder-mead", "--mutation-rate", "0.3"], "--mutation-rate belong to the GA"),
+    (["campaign", "--optimizer", "de", "--selection-rate", "0.3", "--out", "{tmp}/c"], "--selection-rate belong"),
+    (["robustness", "--sweep", "k=1000:2000:1000", "--workers", "2"], "--workers belongs to --monte-carlo"),
+    (["simulate", "--load-step-time", "1"], "--load-step-time needs --load-step NM"),
+    (["simulate", "--csv", "{tmp}/a.png", "--plot", "{tmp}/a.png"], "--csv and --plot name the same file"),
+    (["simulate", "--model", ""], "the model file's name is empty"),
+    (["limit-cycle", "--horizon", "20000"], "a limit-cycle simulation keeps its trajectory"),
     (["margins", "--plot", "{tmp}/b.bmp"], "use .png, .svg or .pdf"),
     (["pareto", "--against", "cost"], "invalid choice: 'cost'"),
     (["pareto", "--seed=-1"], "--seed must be >= 0"),
@@ -415,3 +427,13 @@ def test_a_command_that_does_not_run_the_exact_engine_says_nothing_of_its_compil
     monkeypatch.setattr(study.engine, "kernel_is_cached", lambda: False)
     assert main(args) == 0
     assert "compiling the exact engine" not in capsys.readouterr().err
+
+
+def test_a_folder_that_takes_no_new_files_is_not_said_to_be_missing(tmp_path):
+    # /proc exists, but creating a file there fails with ENOENT: "folder /proc does not exist" was wrong
+    from study.atomic import write_error
+
+    msg = str(write_error(tmp_path / "x.csv", OSError(errno.ENOENT, "No such file or directory")))
+    assert f"folder {tmp_path} takes no new files" in msg
+    msg = str(write_error(tmp_path / "nowhere" / "x.csv", OSError(errno.ENOENT, "No such file or directory")))
+    assert f"folder {tmp_path / 'nowhere'} does not exist" in msg
