@@ -30,35 +30,34 @@ from ..model_spec import load_model
 PROG = "python -m study.report"
 
 
+# each stage's folders (all required but --model), in the order of the module docstring
+_FOLDERS = {
+    "results": "the campaigns' folder (make report: results/report)",
+    "tables": "the folder of the report's tables (make report: report/tables)",
+    "figures": "the folder of the report's figures (make report: report/figures)",
+    "out": "where this stage writes (created)",
+}
+STAGES = {  # stage: (help, its folders)
+    "paper-gains": ("Table 3's gains under every reading; the consistency and engine-check tables", ("out",)),
+    "tables": ("campaign results -> report tables (CSV)", ("results", "out")),
+    "figures": ("tables -> figures (PNG and SVG)", ("results", "tables", "out")),
+    "beyond": ("limit cycles, robustness, robust tuning, load step -> beyond_* tables and figures",
+               ("results", "tables", "figures", "out")),
+    "ledger": ("the tables and beyond_limit_cycles.csv -> the claim ledger (ledger.csv)", ("tables", "out")),
+    "document": ("every table and figure -> report.md, report.html", ("results", "tables", "figures", "out")),
+}
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
+    p = OneLineParser(prog=PROG, description=__doc__.splitlines()[0].replace("``", ""))
     sub = p.add_subparsers(dest="stage", required=True, parser_class=OneLineParser)
-    s = sub.add_parser("paper-gains", help="Table 3's gains under every reading; the consistency table")
-    s.add_argument("--model", default=None)
-    s.add_argument("--out", required=True)
-    s = sub.add_parser("tables", help="campaign results -> report tables (CSV)")
-    s.add_argument("--model", default=None)
-    s.add_argument("--results", required=True)
-    s.add_argument("--out", required=True)
-    s = sub.add_parser("beyond", help="limit cycles, robustness, robust tuning, load step -> beyond_* tables and figures")
-    s.add_argument("--model", default=None)
-    s.add_argument("--results", required=True)
-    s.add_argument("--tables", required=True)
-    s.add_argument("--figures", required=True)
-    s.add_argument("--out", required=True)
-    s.add_argument("--workers", type=int, default=1)
-    s = sub.add_parser("ledger", help="the tables and beyond_limit_cycles.csv -> the claim ledger (ledger.csv)")
-    s.add_argument("--model", default=None)
-    s.add_argument("--tables", required=True)
-    s.add_argument("--out", required=True)
-    for name, helptext in (("figures", "tables -> figures (PNG and SVG)"), ("document", "-> report.md, report.html")):
-        s = sub.add_parser(name, help=helptext)
-        s.add_argument("--model", default=None)
-        s.add_argument("--results", required=True)
-        s.add_argument("--tables", required=True)
-        if name == "document":
-            s.add_argument("--figures", required=True)
-        s.add_argument("--out", required=True)
+    for stage, (helptext, folders) in STAGES.items():
+        s = sub.add_parser(stage, help=helptext, description=helptext)
+        s.add_argument("--model", default=None, help="model file (default models/paper.toml)")
+        for name in folders:
+            s.add_argument(f"--{name}", required=True, metavar="FOLDER", help=f"{_FOLDERS[name]} (required)")
+        if stage == "beyond":
+            s.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     return p
 
 
