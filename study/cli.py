@@ -14,6 +14,7 @@ of :func:`add_command` in :func:`build_parser` (which gives it ``--debug``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -586,16 +587,16 @@ def cmd_pareto(args) -> int:
     return 0
 
 
-def _notice_first_compile(args) -> None:
-    """One line on standard error before a run that compiles the exact engine first (a fresh clone or cache);
-    nothing for a command that does not run it (``margins``, ``simulate --engine casadi``)."""
+def _first_compile_notice(args):
+    """A context in which the exact engine's first compile (a fresh clone or cache) is announced by one line on
+    standard error, when it starts; nothing for a command that does not run it (``margins``,
+    ``simulate --engine casadi``)."""
     if not args.simulates or getattr(args, "engine", "exact") != "exact":
-        return
-    from .engine import kernel_is_cached
+        return contextlib.nullcontext()
+    from .engine import compile_notice
 
-    if kernel_is_cached() is False:
-        print(f"{PROG}: compiling the exact engine for its first run (about 1.5 min on 2 cores; cached for the next "
-              "runs)", file=sys.stderr, flush=True)
+    return compile_notice(lambda: print(f"{PROG}: compiling the exact engine for its first run (about 1.5 min on 2 "
+                                        "cores; cached for the next runs)", file=sys.stderr, flush=True))
 
 
 def main(argv=None) -> int:
@@ -608,8 +609,8 @@ def main(argv=None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
-        _notice_first_compile(args)
-        return args.func(args)
+        with _first_compile_notice(args):
+            return args.func(args)
 
     return run_guarded(PROG, run, debug="--debug" in argv)
 

@@ -257,6 +257,18 @@ def kernel_is_cached() -> bool | None:
 # process that does not find it cached compiles it in a child and then loads it, as every later process does.
 _kernel_loaded = False
 _kernel_lock = threading.Lock()
+_compile_notices: list = []  # callables told before this process has the kernel compiled (compile_notice)
+
+
+@contextlib.contextmanager
+def compile_notice(notice):
+    """Within the block, ``notice()`` is called just before the kernel's first compile starts, if it does (the
+    command line's one line on standard error): after the run's checks, so bad input gets its error alone."""
+    _compile_notices.append(notice)
+    try:
+        yield
+    finally:
+        _compile_notices.remove(notice)
 
 
 def use_cached_kernel() -> None:
@@ -271,6 +283,8 @@ def use_cached_kernel() -> None:
             if kernel_is_cached() is False:
                 with _cache_lock():
                     if kernel_is_cached() is False:
+                        for notice in list(_compile_notices):
+                            notice()
                         _compile_in_child()
             _kernel_loaded = True
 

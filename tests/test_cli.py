@@ -404,12 +404,25 @@ def test_a_first_run_says_that_it_compiles_the_engine(capsys, monkeypatch, tmp_p
     import study.engine
 
     args = ["simulate", "--horizon", "0.1", "--json"]
-    with monkeypatch.context() as m:
+    compiles = []
+
+    def as_on_a_fresh_cache(m):  # the compile itself stubbed: this process has the kernel already
         m.setattr(study.engine, "kernel_is_cached", lambda: False)
+        m.setattr(study.engine, "_kernel_loaded", False)
+        m.setattr(study.engine, "_compile_in_child", lambda: compiles.append(True))
+
+    with monkeypatch.context() as m:
+        as_on_a_fresh_cache(m)
         assert main(args) == 0
         out, err = capsys.readouterr()
+    assert compiles == [True]
     assert "compiling the exact engine for its first run" in err and len(err.strip().splitlines()) == 1
     assert json.loads(out)["variant"] == "pi"
+    with monkeypatch.context() as m:  # bad input: its error alone, before any compile
+        as_on_a_fresh_cache(m)
+        assert main(["simulate", "--variant", "cascade"]) == 2
+        err = capsys.readouterr().err
+    assert "compiling" not in err and len(err.strip().splitlines()) == 1 and compiles == [True]
     assert study.engine.kernel_is_cached() is True  # the run above compiled or loaded it
     assert main(args) == 0
     assert capsys.readouterr().err == ""
