@@ -54,7 +54,7 @@ from .model_spec import load_model
 from .optimizers import OPTIMIZERS
 from .run import RESULT_COLUMNS, RunSpec, code_hash, execute_run, run_hash
 from .scenario import Scenario
-from .workers import worker_pool
+from .workers import check_workers, worker_pool
 
 __all__ = ["RESULT_COLUMNS", "RunSpec", "parse_list", "parse_seeds", "run_campaign", "summarise"]
 
@@ -229,8 +229,7 @@ def run_campaign(out, model_path=None, variants=("pi",), backlash_models=("physi
     for o in optimizers:
         if o not in OPTIMIZERS:
             raise StudyError(f"unknown optimiser {o!r}; use one of {', '.join(OPTIMIZERS)}")
-    if workers < 1:
-        raise StudyError(f"--workers must be >= 1, got {workers}")
+    workers = check_workers(workers)
     settings = GASettings.from_model(model, **(ga_overrides or {}))
     base = Scenario.from_model(model, horizon=horizon, r0=r0)
     horizon, r0 = base.horizon, base.r0

@@ -461,8 +461,9 @@ def cmd_robustness(args) -> int:
     sc = _scenario(args, model)
     if args.seed < 0:
         raise StudyError(f"--seed must be >= 0, got {args.seed}")
-    if args.workers < 1:
-        raise StudyError(f"--workers must be >= 1, got {args.workers}")
+    from .workers import check_workers
+
+    check_workers(args.workers)
     for flag, given in (("--spread", args.spread is not None), ("--limit-cycles", args.limit_cycles),
                         ("--workers", args.workers != 1)):
         if args.monte_carlo is None and given:

@@ -39,6 +39,11 @@ from .simulation import MAX_GAIN
 READINGS = ("haupt", "matlab")
 
 
+# a population or a number of generations above this is a typo: 1e5 x 100 is already 1e7 simulations (hours), and
+# a population of 1e8 first allocated its genomes for minutes without a word
+MAX_GA_SIZE = 100_000
+
+
 @dataclass(frozen=True)
 class GASettings:
     """Table 2 and the project's documented choices (``[ga]`` of the model file)."""
@@ -89,6 +94,9 @@ class GASettings:
             raise StudyError(f"GA population must be at least 2, got {self.population}")
         if self.generations < 0:
             raise StudyError(f"GA generations must be >= 0, got {self.generations}")
+        if self.population > MAX_GA_SIZE or self.generations > MAX_GA_SIZE:
+            raise StudyError(f"GA population and generations must be at most {MAX_GA_SIZE} each (Table 2: 40 and 100), "
+                             f"got {self.population} and {self.generations}")
         if not 0.0 <= self.mutation_rate <= 1.0:
             raise StudyError(f"GA mutation rate must be in [0, 1], got {self.mutation_rate}")
         if not 0.0 < self.selection_rate < 1.0:

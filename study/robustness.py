@@ -51,7 +51,7 @@ from .objective import Objective
 from .plant import GAIN_NAMES
 from .scenario import Scenario, check_number
 from .simulation import check_gains, evaluate
-from .workers import worker_pool
+from .workers import check_workers, worker_pool
 
 PLANT_PARAMS = tuple(PLANT_KEYS)  # Jm, Jl, bm, bl, k, b, Td, Tc
 BACKLASH = "backlash-deg"
@@ -419,8 +419,7 @@ def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread
         columns of :func:`study.evaluate` and ``meets_overshoot_limit`` (and
         :data:`LIMIT_CYCLE_COLUMNS` with ``limit_cycles``).
     """
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise StudyError(f"workers must be a whole number >= 1, got {workers!r}")
+    workers = check_workers(workers)
     sets = named_gains(model, gains_by_name)
     scenario = scenario_of(model, variant, scenario, backlash_model=backlash_model, backlash_deg=backlash_deg,
                            horizon=horizon, r0=r0, play=play)

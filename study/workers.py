@@ -26,6 +26,26 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
+from .errors import StudyError
+
+# workers per CPU at most: each is a Python of about 180 MB with the kernel loaded; beyond a few per CPU they only
+# share the CPUs and fill the memory (--workers 1000 was taken)
+WORKERS_PER_CPU = 4
+
+
+def check_workers(workers) -> int:
+    """``workers`` if it is a whole number in ``[1, WORKERS_PER_CPU x CPUs]``; a one-line StudyError otherwise."""
+    cpus = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) and not hasattr(workers, "__index__"):
+        raise StudyError(f"--workers must be a whole number >= 1, got {workers!r}")
+    workers = int(workers)
+    if workers < 1:
+        raise StudyError(f"--workers must be >= 1, got {workers}")
+    if workers > WORKERS_PER_CPU * cpus:
+        raise StudyError(f"--workers {workers} is more than {WORKERS_PER_CPU} per CPU of this machine ({cpus} CPUs); "
+                         f"use at most {WORKERS_PER_CPU * cpus}")
+    return workers
+
 
 def _start_worker(parent_pid: int) -> None:
     """Worker initializer: ignore Ctrl-C (the parent's), end with the parent (module docstring)."""

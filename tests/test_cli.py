@@ -144,6 +144,7 @@ BAD_INPUT = [
     # tune
     (["tune", "--population", "1"], "population must be at least 2"),
     (["tune", "--generations", "-1"], "generations must be >= 0"),
+    (["tune", "--population", "100000000", "--generations", "0"], "must be at most 100000 each"),
     (["tune", "--mutation-rate", "1.5"], "mutation rate must be in [0, 1]"),
     (["tune", "--selection-rate", "1.5"], "selection rate must be in (0, 1)"),
     (["tune", "--optimizer", "simplex"], "unknown optimiser 'simplex'"),
@@ -169,6 +170,8 @@ BAD_INPUT = [
     (["campaign", "--out", "{tmp}/c", "--horizon", "-5"], "horizon must be > 0"),
     (["campaign", "--out", "{tmp}/c", "--r0", "1e9"], "outside the accepted range"),
     (["campaign", "--out", "{tmp}/c", "--workers", "0"], "--workers must be >= 1"),
+    (["campaign", "--out", "{tmp}/c", "--workers", "1000"], "--workers 1000 is more than 4 per CPU"),
+    (["robustness", "--monte-carlo", "20", "--workers", "1000"], "--workers 1000 is more than 4 per CPU"),
     (["campaign", "--out", "{tmp}/c", "--budget", "5"], "--budget limits the baseline optimisers"),
     (["campaign", "--out", "{tmp}/c", "--mutation-rate", "2"], "mutation rate must be in [0, 1]"),
     (["campaign", "--out", "{tmp}/c", "--selection-rate", "0"], "selection rate must be in (0, 1)"),

@@ -83,10 +83,10 @@ def _run(args) -> int:
 
         build_figures(model, Path(args.results), Path(args.tables), out)
     elif args.stage == "beyond":
+        from ..workers import check_workers
         from .beyond import FULL, build_beyond
 
-        if args.workers < 1:
-            raise StudyError(f"--workers must be >= 1, got {args.workers}")
+        check_workers(args.workers)
         build_beyond(model, Path(args.results), Path(args.tables), out, check_folder(args.figures),
                      FULL.replace(workers=args.workers))
     elif args.stage == "ledger":
