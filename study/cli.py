@@ -470,7 +470,7 @@ def cmd_robustness(args) -> int:
             raise StudyError(f"{flag} belongs to --monte-carlo N; give both, or use --sweep")
     d = robustness_report(model, None, args.gains, sweep_spec=args.sweep, monte_carlo_n=args.monte_carlo,
                           spread=DEFAULT_SPREAD if args.spread is None else args.spread, seed=args.seed,
-                          workers=args.workers, scenario=sc, limit_cycles=args.limit_cycles)
+                          workers=args.workers, scenario=sc, limit_cycles=args.limit_cycles, progress=True)
     if plot:
         _save_figure(_robustness_figure(d), plot)
     if args.json:

@@ -38,7 +38,9 @@ Example
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
+from concurrent.futures import as_completed
 
 import numpy as np
 import pandas as pd
@@ -391,7 +393,7 @@ def _sample_rows(models: list[Model], first: int, scenario: Scenario, sets: dict
 def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread: float = DEFAULT_SPREAD, seed: int = 0, *,
                 scenario: Scenario | None = None, backlash_model: str | None = None, backlash_deg: float | None = None,
                 horizon: float | None = None, r0: float | None = None, play: str | None = None, engine="exact",
-                workers: int = 1, limit_cycles: bool = False) -> pd.DataFrame:
+                workers: int = 1, limit_cycles: bool = False, progress: bool = False) -> pd.DataFrame:
     """Every gain set on ``n`` plants drawn by :func:`sample_plants` (each Table 1 parameter within +-``spread``).
 
     Parameters
@@ -409,6 +411,8 @@ def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread
         Also ask, for every row, whether the gain set oscillates forever on that
         plant (:func:`limit_cycle_columns`: one 30 s exact simulation more per
         row, about 10 ms).
+    progress : bool
+        A bar of the plants done on standard error, when that is a terminal.
     (others as :func:`sweep`)
 
     Returns
@@ -424,13 +428,33 @@ def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread
     scenario = scenario_of(model, variant, scenario, backlash_model=backlash_model, backlash_deg=backlash_deg,
                            horizon=horizon, r0=r0, play=play)
     models = sample_plants(model, n, spread, seed)
-    if workers == 1 or n == 1:
-        return _sample_rows(models, 0, scenario, sets, engine, limit_cycles)
-    size = math.ceil(n / (4 * workers))  # a few chunks per worker: balanced when some plants simulate longer
+    # a few chunks per worker: balanced when some plants simulate longer; alone, twenty, for the progress bar
+    size = math.ceil(n / (4 * workers)) if workers > 1 else math.ceil(n / 20)
     starts = range(0, n, size)
-    with worker_pool(min(int(workers), len(starts))) as ex:
-        futures = [ex.submit(_sample_rows, models[s:s + size], s, scenario, sets, engine, limit_cycles) for s in starts]
-        return pd.concat([f.result() for f in futures], ignore_index=True)
+    bar = _progress_bar(n, progress)
+    try:
+        if workers == 1 or len(starts) == 1:
+            parts = []
+            for s in starts:
+                parts.append(_sample_rows(models[s:s + size], s, scenario, sets, engine, limit_cycles))
+                bar.update(len(models[s:s + size]))
+            return pd.concat(parts, ignore_index=True)
+        with worker_pool(min(int(workers), len(starts))) as ex:
+            futures = {ex.submit(_sample_rows, models[s:s + size], s, scenario, sets, engine, limit_cycles):
+                       len(models[s:s + size]) for s in starts}
+            for f in as_completed(futures):
+                bar.update(futures[f])
+            return pd.concat([f.result() for f in futures], ignore_index=True)  # in the samples' order
+    finally:
+        bar.close()
+
+
+def _progress_bar(n: int, progress: bool):
+    """A bar of ``n`` plants on standard error when ``progress`` and that is a terminal; else one that does nothing."""
+    from tqdm import tqdm
+
+    return tqdm(total=n, unit="plant", file=sys.stderr, desc="Monte Carlo", dynamic_ncols=True,
+                disable=None if progress else True)
 
 
 def summarise_monte_carlo(df: pd.DataFrame) -> pd.DataFrame:
@@ -581,8 +605,9 @@ def robustness_report(model: Model, variant: str | None = None, gains=None, *, s
                       monte_carlo_n: int | None = None, spread: float = DEFAULT_SPREAD, seed: int = 0, workers: int = 1,
                       scenario: Scenario | None = None, backlash_model: str | None = None, backlash_deg: float | None = None,
                       horizon: float | None = None, r0: float | None = None, play: str | None = None,
-                      engine="exact", limit_cycles: bool = False) -> dict:
-    """The JSON object of ``backlash-study robustness --json`` (SPEC section 9): a sweep or a Monte Carlo.
+                      engine="exact", limit_cycles: bool = False, progress: bool = False) -> dict:
+    """The JSON object of ``backlash-study robustness --json`` (SPEC section 9): a sweep or a Monte Carlo
+    (``progress``: its bar on standard error, when that is a terminal).
 
     Parameters
     ----------
@@ -636,7 +661,7 @@ def robustness_report(model: Model, variant: str | None = None, gains=None, *, s
                 k: json_value(limit_on_sweep(model, sc, sets[k], d, engine=engine)) for k, d in df.groupby("gains", sort=False)}
         return out
     df = monte_carlo(model, None, sets, monte_carlo_n, spread, seed, scenario=sc, workers=workers, engine=engine,
-                     limit_cycles=limit_cycles)
+                     limit_cycles=limit_cycles, progress=progress)
     cycle_keys = list(LIMIT_CYCLE_COLUMNS) if limit_cycles else []
     out.update({"monte_carlo": {"n": int(monte_carlo_n), "spread": float(spread), "seed": int(seed)},
                 "parameters": list(PLANT_PARAMS), "summary": json_rows(summarise_monte_carlo(df)),
