@@ -159,9 +159,15 @@ def _campaign_with_two_workers(tmp_path, stderr, seeds="0-1"):
     return _with_two_workers(cmd, stderr)
 
 
+def _as_a_foreground_job():
+    # a shell's background job (as CI may start the suite) ignores SIGINT, and so would every process under it
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _with_two_workers(cmd, stderr):
     """``cmd`` started in its own session (a process group, as a terminal's job), once two workers of its run."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, text=True, start_new_session=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, text=True, start_new_session=True,
+                            preexec_fn=_as_a_foreground_job)
     deadline = time.time() + 60
     workers = []
     while time.time() < deadline and len(workers) < 2:
