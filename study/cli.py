@@ -338,7 +338,13 @@ def cmd_tune(args) -> int:
     settings = GASettings.from_model(model, reading=args.ga, **ga_overrides(args))
     sc = _scenario(args, model)
     budget = int(model.ga.get("budget", 4000) if args.budget is None else args.budget)
-    res = run_optimizer(args.optimizer, CachedObjective(model, sc), settings, args.seed, budget)
+    from tqdm import tqdm
+
+    # the GA's generations on standard error when it is a terminal (a long run said nothing)
+    with tqdm(total=settings.generations, unit="gen", file=sys.stderr, desc="GA", dynamic_ncols=True,
+              disable=None if args.optimizer == "ga" else True) as bar:
+        res = run_optimizer(args.optimizer, CachedObjective(model, sc), settings, args.seed, budget,
+                            progress=lambda _gen: bar.update(1))
     d = {
         **sc.as_dict(), "ga": settings.reading,
         "optimizer": args.optimizer, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, res.gains))),

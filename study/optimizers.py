@@ -65,12 +65,14 @@ class _Tracker:
         return J
 
 
-def run_optimizer(name: str, f: CachedObjective, settings: GASettings, seed: int, budget: int = 4000) -> GAResult:
-    """Run optimiser ``name`` on ``f`` within ``budget`` simulations (the GA: its own settings); a GAResult."""
+def run_optimizer(name: str, f: CachedObjective, settings: GASettings, seed: int, budget: int = 4000,
+                  progress=None) -> GAResult:
+    """Run optimiser ``name`` on ``f`` within ``budget`` simulations (the GA: its own settings); a GAResult.
+    ``progress``: the GA's callback of each generation done (:func:`study.ga.run_ga`)."""
     if name not in OPTIMIZERS:
         raise StudyError(f"unknown optimiser {name!r}; use one of {', '.join(OPTIMIZERS)}")
     if name == "ga":
-        return run_ga(f, settings, seed)
+        return run_ga(f, settings, seed, progress)
     if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
         raise StudyError(f"the budget must be a whole number of simulations >= 1, got {budget!r}")
     t0 = time.perf_counter()
