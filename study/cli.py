@@ -347,7 +347,7 @@ def cmd_tune(args) -> int:
                             progress=lambda _gen: bar.update(1))
     d = {
         **sc.as_dict(), "ga": settings.reading,
-        "optimizer": args.optimizer, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, res.gains))),
+        "optimizer": args.optimizer, "gains": _gains_dict(res.gains),
         **{k: (None if isinstance(v, float) and v != v else v) for k, v in res.metrics.items()},
         "objective": res.objective, "seed": res.seed, "n_simulations": res.n_simulations, "wall_s": res.wall_s,
     }
@@ -364,6 +364,13 @@ def cmd_tune(args) -> int:
               f"{d['objective']:.6g}" + ("  (unstable or diverged: the objective is a penalty)" if d.get("itae") is None else ""))
         print(f"  {d['n_simulations']} simulations in {d['wall_s']:.2f} s")
     return 0
+
+
+def _gains_dict(gains) -> dict:
+    """A gain set as the JSON's ``{kp, ki, kp1, kd1}`` (imported here: the plant's module loads CasADi)."""
+    from .plant import GAIN_NAMES
+
+    return dict(zip(GAIN_NAMES, map(float, gains)))
 
 
 def _check_ga_only(args, optimizers) -> None:
@@ -433,10 +440,7 @@ def cmd_limit_cycle(args) -> int:
 
         _save_figure(fig_describing_function_nyquist(model, sc.variant, args.gains, backlash_model=sc.backlash_model,
                                                      backlash_deg=sc.backlash_deg), plot)
-    gains = model.published_gains if args.gains is None else args.gains
-    from .plant import GAIN_NAMES
-
-    d = {**sc.as_dict(), "gains": dict(zip(GAIN_NAMES, map(float, gains))), **d}
+    d = {**sc.as_dict(), "gains": _gains_dict(model.published_gains if args.gains is None else args.gains), **d}
     if args.json:
         print(json.dumps(d, allow_nan=False))
         return 0
@@ -541,7 +545,7 @@ def cmd_margins(args) -> int:
         from .report.margin_figures import fig_loop_bode
 
         _save_figure(fig_loop_bode(model.plant, sc.variant, gains), plot)
-    d = {"variant": sc.variant, "gains": dict(zip(("kp", "ki", "kp1", "kd1"), map(float, gains))), "stable": stable,
+    d = {"variant": sc.variant, "gains": _gains_dict(gains), "stable": stable,
          "exact_delay": {k: json_value(v) for k, v in exact.items()},
          f"pade_{linear.PADE_ORDER}": {k: json_value(v) for k, v in pade.items()}}
     if args.json:

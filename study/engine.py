@@ -223,7 +223,8 @@ class ExactEngine:
             return Trace(acc[0], int(flags[0]), int(nsw[0]))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
             raise StudyError(f"a trajectory of {S.n_steps:.3g} steps is above the limit of {MAX_TRAJECTORY_POINTS:.0e} "
-                             "points; shorten --horizon, or ask for the metrics only (--json without --csv/--plot)")
+                             "points; shorten --horizon (simulate without --csv/--plot keeps no trajectory, and has "
+                             "no such limit)")
         extra = 2 * S.n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
         while True:
             rec = new_record(S.n_steps + 1 + extra, extra)

@@ -68,7 +68,7 @@ import pandas as pd
 from scipy.optimize import brentq
 
 from . import frequency
-from .engine import MAX_TRAJECTORY_POINTS, step_s
+from .engine import step_s
 from .errors import StudyError
 from .linear import is_stable
 from .model_spec import Model, load_model
@@ -329,10 +329,6 @@ def measure_limit_cycle(model=None, variant=None, gains=None, backlash_model=Non
     """
     horizon, window = _check_window(horizon, window)
     model, sc, g = _setting(model, variant, gains, backlash_model, backlash_deg, play, r0, horizon)
-    steps = math.ceil(horizon / step_s(model, sc) - 1e-9)
-    if steps + 1 > MAX_TRAJECTORY_POINTS:  # the measurement reads the trajectory: the engine's own limit, said here
-        raise StudyError(f"a limit-cycle simulation keeps its trajectory, and {horizon:g} s is {steps:.3g} steps, above "
-                         f"the limit of {MAX_TRAJECTORY_POINTS:.0e} points; shorten --horizon")
     r = simulate(model, gains=g, scenario=sc)
     t0, t1 = horizon - window, horizon
     if r.metrics["diverged"]:

@@ -430,23 +430,20 @@ def monte_carlo(model: Model, variant: str | None, gains_by_name, n: int, spread
     models = sample_plants(model, n, spread, seed)
     # a few chunks per worker: balanced when some plants simulate longer; alone, twenty, for the progress bar
     size = math.ceil(n / (4 * workers)) if workers > 1 else math.ceil(n / 20)
-    starts = range(0, n, size)
-    bar = _progress_bar(n, progress)
-    try:
-        if workers == 1 or len(starts) == 1:
+    chunks = [(s, models[s:s + size]) for s in range(0, n, size)]
+    with _progress_bar(n, progress) as bar:
+        if workers == 1 or len(chunks) == 1:
             parts = []
-            for s in starts:
-                parts.append(_sample_rows(models[s:s + size], s, scenario, sets, engine, limit_cycles))
-                bar.update(len(models[s:s + size]))
+            for s, part in chunks:
+                parts.append(_sample_rows(part, s, scenario, sets, engine, limit_cycles))
+                bar.update(len(part))
             return pd.concat(parts, ignore_index=True)
-        with worker_pool(min(int(workers), len(starts))) as ex:
-            futures = {ex.submit(_sample_rows, models[s:s + size], s, scenario, sets, engine, limit_cycles):
-                       len(models[s:s + size]) for s in starts}
+        with worker_pool(min(workers, len(chunks))) as ex:
+            futures = {ex.submit(_sample_rows, part, s, scenario, sets, engine, limit_cycles): len(part)
+                       for s, part in chunks}
             for f in as_completed(futures):
                 bar.update(futures[f])
             return pd.concat([f.result() for f in futures], ignore_index=True)  # in the samples' order
-    finally:
-        bar.close()
 
 
 def _progress_bar(n: int, progress: bool):

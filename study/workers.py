@@ -36,7 +36,7 @@ WORKERS_PER_CPU = 4
 def check_workers(workers) -> int:
     """``workers`` if it is a whole number in ``[1, WORKERS_PER_CPU x CPUs]``; a one-line StudyError otherwise."""
     cpus = os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, int) and not hasattr(workers, "__index__"):
+    if isinstance(workers, bool) or not hasattr(workers, "__index__"):  # an int, numpy's too; not 2.0
         raise StudyError(f"--workers must be a whole number >= 1, got {workers!r}")
     workers = int(workers)
     if workers < 1:

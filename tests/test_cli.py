@@ -136,7 +136,7 @@ BAD_INPUT = [
     (["simulate", "--load-step-time", "1"], "--load-step-time needs --load-step NM"),
     (["simulate", "--csv", "{tmp}/a.png", "--plot", "{tmp}/a.png"], "--csv and --plot name the same file"),
     (["simulate", "--model", ""], "the model file's name is empty"),
-    (["limit-cycle", "--horizon", "20000"], "a limit-cycle simulation keeps its trajectory"),
+    (["limit-cycle", "--horizon", "20000"], "above the limit of 5e+06 points; shorten --horizon"),
     (["margins", "--plot", "{tmp}/b.bmp"], "use .png, .svg or .pdf"),
     (["pareto", "--against", "cost"], "invalid choice: 'cost'"),
     (["pareto", "--seed=-1"], "--seed must be >= 0"),
