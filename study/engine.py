@@ -98,13 +98,17 @@ def _maps(params_key: tuple, dynamics: str, h: float, r0: float, load_nm: float)
     return D, M, _row_transform(D)
 
 
-def _row_transform(D) -> tuple[np.ndarray, tuple[int, ...]]:
-    """The map ``T`` (6, total) with ``C @ T`` every derived row of :func:`_rows` in every slot at once, side by
-    side: ``A, B, c, A A, A B, A c``, each ``slots * width`` columns (their widths, the second value). One
-    product of the (2n, 6) rows: six cost a simulation about 4 us more, six ``einsum`` calls 15 us."""
+def _row_transform(D) -> np.ndarray:
+    """The map ``T`` (6, S * kernel.DERIVED_WIDTH) with ``C @ T`` every derived row of :func:`_rows` in every
+    slot at once, side by side: ``A, B, c, A A, A B, A c`` (``kernel.DERIVED``), each ``S * width`` columns,
+    slot by slot. One product of the (2n, 6) rows: six cost a simulation about 4 us more, six ``einsum`` calls
+    15 us."""
     c = D.c[:, :, None]
     parts = [a.transpose(1, 0, 2).reshape(a.shape[1], -1) for a in (D.A, D.B, c, D.A @ D.A, D.A @ D.B, D.A @ c)]
-    return np.ascontiguousarray(np.concatenate(parts, axis=1)), tuple(t.shape[1] for t in parts)
+    assert tuple(t.shape[1] // D.A.shape[0] for t in parts) == kernel.DERIVED
+    T = np.ascontiguousarray(np.concatenate(parts, axis=1))
+    T.setflags(write=False)  # cached: shared by every call
+    return T
 
 
 def step_s(model, scenario) -> float:
@@ -168,22 +172,14 @@ def _rows(scenario, p, D, T, G) -> kernel.Rows:
     With ``x' = A x + B u + c`` in slot s: ``a' = CaA x + CaB u + Cac`` and
     ``CaA x' = CaAA x + CaAB u + CaAc`` (the same for b), so that the quiet step
     gets the delayed signals' slopes and curvatures from the new state directly.
-    ``T`` is :func:`_row_transform`'s.
+    ``T`` is :func:`_row_transform`'s: one product gives every derived row, in
+    the layout of ``kernel.Rows.Pa`` (the kernel takes its parts as views).
     """
     Ca, Da, Cb, Db = controller_rows(scenario.dynamics, scenario.variant, p, G)
-    n, n_slots = G.shape[0], D.A.shape[0]
-    C = np.concatenate([Ca, Cb])  # a's rows, then b's: one product for both signals
-    T_all, widths = T
-    P = C @ T_all
-    derived, o = [], 0
-    for w in widths:  # A, B, c, A A, A B, A c
-        d = P[:, o:o + w].reshape(2 * n, n_slots, -1)
-        d = d[:, :, 0] if d.shape[2] == 1 else d
-        derived.append((np.ascontiguousarray(d[:n]), np.ascontiguousarray(d[n:])))  # as the kernel's rows are
-        o += w
-    (CaA, CbA), (CaB, CbB), (Cac, Cbc), (CaAA, CbAA), (CaAB, CbAB), (CaAc, CbAc) = derived
+    n = G.shape[0]
+    P = np.concatenate([Ca, Cb]) @ T  # a's rows, then b's: one product for both signals
     r0 = scenario.r0
-    return kernel.Rows(Ca, Cb, Da * r0, Db * r0, CaA, CbA, CaB, CbB, Cac, Cbc, CaAA, CbAA, CaAB, CbAB, CaAc, CbAc)
+    return kernel.Rows(Ca, Cb, Da * r0, Db * r0, P[:n], P[n:])
 
 
 def kernel_inputs(model, scenario, G: np.ndarray):

@@ -60,13 +60,16 @@ is a ring of ``m + 2`` entries, so that memory does not grow with the horizon.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import NamedTuple
 
 import numpy as np
 from llvmlite import ir
 from numba.core import cgutils, types
+from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
+from numba.np.arrayobj import make_view
 
 from .accumulator import (
     BAND,
@@ -171,6 +174,23 @@ def deref(typingctx, ref):
     return ref.dtype(ref), codegen
 
 
+@intrinsic
+def _matrix_view(typingctx, P, off, n, w):
+    """``P[off:off + n * w]`` (a C-contiguous vector) as an (n, w) matrix: a view, as ``reshape`` gives it,
+    without ``reshape``'s checks, which in the full step made a population 15-50 % slower (measured)."""
+    ret = types.Array(types.float64, 2, "C")
+
+    def codegen(context, builder, sig, args):
+        aryty = sig.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        item = context.get_constant(types.intp, 8)
+        data = builder.gep(ary.data, [args[1]])
+        view = make_view(context, builder, aryty, ary, ret, data, [args[2], args[3]], [builder.mul(args[3], item), item])
+        return impl_ret_borrowed(context, builder, ret, view._getvalue())
+
+    return ret(P, types.intp, types.intp, types.intp), codegen
+
+
 VEC = 4  # lanes in one SIMD vector of a block's rows (AVX2: four doubles), for the copies and the emitted code
 
 
@@ -242,30 +262,30 @@ class Maps(NamedTuple):
 
 
 class Rows(NamedTuple):
-    """Controller rows, one per gain set, per mode slot s (``study.engine``): ``a = Ca x + Dar``,
-    ``a' = CaA[s] x' + ...``: ``CaA[s] = Ca A[s]``, ``CaB[s] = Ca B[s]``, ``Cac[s] = Ca c[s]``; from the state
-    directly, ``a' = CaA x + CaB u + Cac`` and ``CaA x' = CaAA x + CaAB u + CaAc``; the same for b."""
+    """Controller rows, one per gain set: ``a = Ca x + Dar``, and per mode slot s (``study.engine``) the rows
+    of its slope and curvature side by side in ``Pa`` (:data:`DERIVED`): ``a' = CaA[s] x + CaB[s] u + Cac[s]``
+    with ``CaA[s] = Ca A[s]``, ``CaB[s] = Ca B[s]``, ``Cac[s] = Ca c[s]``, and
+    ``CaA[s] x' = CaAA[s] x + CaAB[s] u + CaAc[s]`` with ``CaAA[s] = Ca A[s] A[s]`` and so on (the rows of
+    :class:`Gain`); the same for b in ``Cb``, ``Dbr``, ``Pb``."""
 
     Ca: np.ndarray  # (n, 6)
     Cb: np.ndarray  # (n, 6)
     Dar: np.ndarray  # (n,)  Da r0
     Dbr: np.ndarray  # (n,)
-    CaA: np.ndarray  # (n, 3, 6)
-    CbA: np.ndarray
-    CaB: np.ndarray  # (n, 3, 2)
-    CbB: np.ndarray
-    Cac: np.ndarray  # (n, 3)
-    Cbc: np.ndarray
-    CaAA: np.ndarray  # (n, 3, 6)
-    CbAA: np.ndarray
-    CaAB: np.ndarray  # (n, 3, 2)
-    CbAB: np.ndarray
-    CaAc: np.ndarray  # (n, 3)
-    CbAc: np.ndarray
+    Pa: np.ndarray  # (n, S * DERIVED_WIDTH): CaA, CaB, Cac, CaAA, CaAB, CaAc, each S slots of its width
+    Pb: np.ndarray
 
 
-# one gain set's rows of Rows (row i; Dar and Dbr scalars there): what the pieces of a step take
-Gain = NamedTuple("Gain", [(f, float if f in ("Dar", "Dbr") else np.ndarray) for f in Rows._fields])
+# the widths of the derived rows in Rows.Pa per slot, in their order there: A, B, c, A A, A B, A c; their
+# offsets (times the number of slots) and the total
+DERIVED = (NX, 2, 1, NX, 2, 1)
+D_A, D_B, D_C, D_AA, D_AB, D_AC, DERIVED_WIDTH = (0, *itertools.accumulate(DERIVED))
+
+# one gain set's rows (row i of Rows; Dar and Dbr scalars there, Pa and Pb split into their parts, (S, width)
+# or (S,) for the widths of 1): what the pieces of a step take
+Gain = NamedTuple("Gain", [(f, float if f in ("Dar", "Dbr") else np.ndarray) for f in (
+    "Ca", "Cb", "Dar", "Dbr", "CaA", "CbA", "CaB", "CbB", "Cac", "Cbc", "CaAA", "CbAA", "CaAB", "CbAB", "CaAc",
+    "CbAc")])
 
 
 class Settings(NamedTuple):
@@ -323,14 +343,20 @@ class Lane(NamedTuple):
 
 
 @jit_step
+def _derived(P, S, o, w):
+    """The (S, w) part at offset ``o * S`` of a gain set's derived rows ``P`` (``Rows.Pa``, ``Rows.Pb``)."""
+    return _matrix_view(P, o * S, S, w)
+
+
+@jit_step
 def gain_rows(Rw, i):
-    """Gain set i of ``Rw`` as a :class:`Gain`."""
-    return Gain(Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], Rw.CaA[i], Rw.CbA[i], Rw.CaB[i], Rw.CbB[i], Rw.Cac[i],
-                Rw.Cbc[i], Rw.CaAA[i], Rw.CbAA[i], Rw.CaAB[i], Rw.CbAB[i], Rw.CaAc[i], Rw.CbAc[i])
-
-
-# --------------------------------------------------------------------------
-# small pieces
+    """Gain set i of ``Rw`` as a :class:`Gain` (views, no copy)."""
+    S = Rw.Pa.shape[1] // DERIVED_WIDTH
+    pa, pb = Rw.Pa[i], Rw.Pb[i]
+    return Gain(Rw.Ca[i], Rw.Cb[i], Rw.Dar[i], Rw.Dbr[i], _derived(pa, S, D_A, NX), _derived(pb, S, D_A, NX),
+                _derived(pa, S, D_B, 2), _derived(pb, S, D_B, 2), pa[D_C * S:D_AA * S], pb[D_C * S:D_AA * S],
+                _derived(pa, S, D_AA, NX), _derived(pb, S, D_AA, NX), _derived(pa, S, D_AB, 2),
+                _derived(pb, S, D_AB, 2), pa[D_AC * S:DERIVED_WIDTH * S], pb[D_AC * S:DERIVED_WIDTH * S])
 
 
 @jit_step

@@ -218,13 +218,33 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     (:mod:`study.routh`); the eigenvalues settle the gain sets within that margin of the boundary.
     As in :func:`max_real_poles`, ``pi``'s undriven delay block is tested apart: its poles are Pade's.
     """
-    A, parts, undriven = _loop_stack(plant, variant, gains, pade_order)
-    verdict = routh.verdicts(A, parts.scale_a if undriven else parts.scale, routh.SIGMA_REL)
+    Ca, Cb = _gain_rows(plant, variant, gains)
+    parts = _loop_parts(plant, variant, pade_order)
+    A, verdict, undriven = _assemble_verdicts(parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Cb, parts.scale,
+                                              parts.scale_a, routh.SIGMA_REL)
     stable = verdict == routh.STABLE
-    near = np.flatnonzero(verdict == routh.UNDECIDED)
-    if near.size:
+    if not verdict.all():  # a verdict UNDECIDED (0): within the margin of the boundary
+        near = np.flatnonzero(verdict == routh.UNDECIDED)
         stable[near] = _max_real_eigenvalue(A[near]) < 0.0
-    return stable & (_pade_max_real(plant.Td, pade_order) < 0.0) if undriven else stable
+    if undriven and not _pade_max_real(plant.Td, pade_order) < 0.0:
+        stable[:] = False
+    return stable
+
+
+@njit(nogil=True)
+def _assemble_verdicts(fixed, B, Bp, Dp, keep, Ca, Cb, scale, scale_a, sigma_rel):
+    """:func:`_loop_stack`'s loop matrices and their Routh verdicts (:func:`study.routh.verdicts`) in one call:
+    returns the matrices, the verdicts and whether no gain set drives the delay of ``b``."""
+    undriven = True
+    for q in range(Cb.shape[0]):
+        for j in keep:
+            if Cb[q, j] != 0.0:
+                undriven = False
+    n, npd = B.shape[0], Bp.shape[0]
+    size = n + npd if undriven else n + 2 * npd
+    A = np.empty((Ca.shape[0], size, size))
+    _assemble_into(fixed, B, Bp, Dp, keep, Ca, Ca if undriven else Cb, not undriven, A)
+    return A, routh.verdicts(A, scale_a if undriven else scale, sigma_rel), undriven
 
 
 def _max_real_eigenvalue(A: np.ndarray) -> np.ndarray:

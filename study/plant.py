@@ -290,9 +290,10 @@ def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.
     calls: converting to and from ``DM`` cost 29 us a call, a new buffer 11 us,
     a kept one 3 us (measured, one gain set).
     """
-    gains = np.atleast_2d(np.asarray(gains, dtype=float))
-    p_in, g_in, out, _buf, evaluate = _rows_buffer(backlash_model, variant, gains.shape[0])
+    gains = np.asarray(gains, dtype=float)
+    gains = gains if gains.ndim == 2 else np.atleast_2d(gains)
+    p_in, g_in, (Ca, Da, Cb, Db), _buf, evaluate = _rows_buffer(backlash_model, variant, gains.shape[0])
     p_in[:] = p
     g_in[:] = gains
     evaluate()
-    return tuple(a.copy() for a in out)
+    return Ca.copy(), Da.copy(), Cb.copy(), Db.copy()

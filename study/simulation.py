@@ -19,6 +19,7 @@ metrics and the response's parameters are assembled.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -47,12 +48,12 @@ def check_gains(gains) -> np.ndarray:
         G = np.array(gains, dtype=float)
     except (TypeError, ValueError):
         raise StudyError(f"gains must be numbers (kp, ki, kp1, kd1), got {gains!r}") from None
-    G = np.atleast_2d(G)
+    G = G[None, :] if G.ndim == 1 else G
     if G.ndim != 2 or G.shape[1] != 4:
         raise StudyError(f"gains must have 4 entries (kp, ki, kp1, kd1) per set, got shape {G.shape}")
     if G.shape[0] == 0:
         raise StudyError("gains: the population is empty; give at least one gain set (kp, ki, kp1, kd1)")
-    if not ((G >= 0.0) & (G <= MAX_GAIN)).all():  # NaN fails both: one test passes a valid population
+    if not (G.min() >= 0.0 and G.max() <= MAX_GAIN):  # a NaN is the minimum and fails: a valid population passes
         _reject_gains(G)
     return G
 
@@ -104,8 +105,14 @@ def finalise(acc, flags: int, n_switches: int, scenario: Scenario, stable_lin: b
 def run_params(model: Model, scenario: Scenario, gains, engine: str, extra: dict) -> dict:
     """Everything a response was computed from: model, scenario, gains, engine (and its own settings)."""
     return {"model": model.name, "model_path": model.path, **scenario.as_dict(),
-            "gains": dict(zip(GAIN_NAMES, map(float, gains))), "engine": engine, "plant": model.plant.as_dict(),
+            "gains": dict(zip(GAIN_NAMES, map(float, gains))), "engine": engine, "plant": dict(_plant_dict(model.plant)),
             **extra}
+
+
+@lru_cache(maxsize=64)
+def _plant_dict(plant) -> dict:
+    """``plant.as_dict()`` of a (frozen) plant, cached: :func:`run_params` hands out copies."""
+    return plant.as_dict()
 
 
 @dataclass(frozen=True)
@@ -173,11 +180,12 @@ class Response:
 
 def _response(trace, metrics: dict, params: dict) -> Response:
     sig = trace.signals
-    X = sig.get("x", np.zeros((0, len(STATE_NAMES))))
-    empty = np.zeros(0)
-    states = {name: X[:, i] for i, name in enumerate(STATE_NAMES)}
-    return Response(t=sig.get("t", empty), Ts=sig.get("Ts", empty), Tm=sig.get("Tm", empty), u=sig.get("u", empty),
-                    mode=sig.get("mode", np.zeros(0, np.int64)), switch_times=trace.switch_times,
+    if not sig:  # no trajectory kept: every signal empty (new arrays: a response's arrays are its own)
+        empty = np.zeros(0)
+        return Response(empty, empty, empty, empty, empty, empty, empty, empty, empty, empty, np.zeros(0, np.int64),
+                         trace.switch_times, trace.switch_modes, metrics, params)
+    states = {name: sig["x"][:, i] for i, name in enumerate(STATE_NAMES)}
+    return Response(t=sig["t"], Ts=sig["Ts"], Tm=sig["Tm"], u=sig["u"], mode=sig["mode"], switch_times=trace.switch_times,
                     switch_modes=trace.switch_modes, metrics=metrics, params=params, **states)
 
 

@@ -239,6 +239,45 @@ def test_a_slots_rows_are_its_maps_and_guards_in_the_lanes_layout(variant):
         np.testing.assert_array_equal(R[k.L_WLB:k.L_WLB + 2], M.WLB[s])
 
 
+@pytest.mark.parametrize("variant", ["pi", "parallel"])
+def test_a_gain_sets_derived_rows_as_the_kernel_reads_them_are_its_rows_times_each_slots_matrices(variant):
+    # engine._rows lays every derived row of a gain set out in one row of Rows.Pa (Pb) and kernel.gain_rows cuts
+    # it into the (slot, width) views the pieces index: each must be the product it stands for, in every slot
+    # (a load step: six slots). The views are copied out in compiled code: the kernel's pieces run without
+    # numba's memory manager, and returned to Python as they are, a view would come back as the array it views
+    import numba
+
+    from study import engine
+    from study import kernel as k
+
+    @numba.njit
+    def derived_rows(Rw, i):
+        C = k.gain_rows(Rw, i)
+        return ((C.Ca.copy(), C.Dar, C.CaA.copy(), C.CaB.copy(), C.Cac.copy(), C.CaAA.copy(), C.CaAB.copy(),
+                 C.CaAc.copy()),
+                (C.Cb.copy(), C.Dbr, C.CbA.copy(), C.CbB.copy(), C.Cbc.copy(), C.CbAA.copy(), C.CbAB.copy(),
+                 C.CbAc.copy()))
+
+    model = study.load_model()
+    sc = study.Scenario.from_model(model, variant=variant, backlash_model="physical", load_step_nm=2.0)
+    G = np.array(model.published_gains) * np.array([[1.0, 1.0, 1.0, 1.0], [0.8, 1.2, 0.9, 1.1], [1.3, 0.7, 1.1, 0.9]])
+    p, D, M, T, S = engine._setup(model, sc)
+    Rw = engine._rows(sc, p, D, T, G)
+    A, B, c = D.A, D.B, D.c
+    assert A.shape[0] == 6
+    Ac = np.einsum("sij,sj->si", A, c)
+    for i in range(G.shape[0]):
+        for (Cx, D0, CA, CB, Cc, CAA, CAB, CAc), (Cr, Dr) in zip(derived_rows(Rw, i),
+                                                                [(Rw.Ca[i], Rw.Dar[i]), (Rw.Cb[i], Rw.Dbr[i])]):
+            np.testing.assert_array_equal(Cx, Cr)
+            assert D0 == Dr
+            expected = [(CA, Cx @ A), (CB, np.einsum("j,sjk->sk", Cx, B)), (Cc, np.einsum("j,sj->s", Cx, c)),
+                        (CAA, Cx @ (A @ A)), (CAB, np.einsum("j,sjk->sk", Cx, A @ B)), (CAc, np.einsum("j,sj->s", Cx, Ac))]
+            for got, want in expected:
+                assert got.shape == want.shape
+                np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13 * max(1.0, np.abs(want).max()))
+
+
 @pytest.mark.slow
 def test_a_process_that_compiles_the_kernel_gets_the_bits_of_one_that_finds_it_cached(cold_wheel, tmp_path):
     # a fresh compile and a cached load differed in the last bits (gain set 15 of these: engine.use_cached_kernel);
