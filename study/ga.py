@@ -165,13 +165,16 @@ def _haupt_generation(rng, pop, cost, lo, hi, s: GASettings):
     pa = np.searchsorted(odds, rng.random(nmate), side="right")
     xp = rng.integers(0, nvar, nmate)
     beta = rng.random(nmate)
+    # pair ic: mom's genes left of its crossover gene a, dad's right of it (the second child the other way), and
+    # the blend at a: all pairs at once
+    mom, dad = pop[ma], pop[pa]
+    left = np.arange(nvar)[None, :] < xp[:, None]
+    pm, pd_ = mom[np.arange(nmate), xp], dad[np.arange(nmate), xp]
     children = np.empty((2 * nmate, nvar))
-    for ic in range(nmate):
-        mom, dad, a = pop[ma[ic]], pop[pa[ic]], xp[ic]
-        pm, pd_ = mom[a], dad[a]
-        c1 = np.concatenate([mom[:a], [pm - beta[ic] * (pm - pd_)], dad[a + 1:]])
-        c2 = np.concatenate([dad[:a], [pd_ + beta[ic] * (pm - pd_)], mom[a + 1:]])
-        children[2 * ic], children[2 * ic + 1] = c1, c2
+    children[0::2] = np.where(left, mom, dad)
+    children[1::2] = np.where(left, dad, mom)
+    children[0::2][np.arange(nmate), xp] = pm - beta * (pm - pd_)
+    children[1::2][np.arange(nmate), xp] = pd_ + beta * (pm - pd_)
     pop[nkeep:] = children[: npop - nkeep]
     nmut = math.ceil((npop - 1) * nvar * s.mutation_rate)
     rows = rng.integers(1, npop, nmut)
