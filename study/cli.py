@@ -251,9 +251,8 @@ def _scenario(args, model):
                              backlash_deg=args.backlash_deg, play=args.play, horizon=args.horizon, r0=args.r0,
                              load_step_nm=getattr(args, "load_step", None),
                              load_step_time_s=getattr(args, "load_step_time", None))
-    if sc.backlash_model == "none" and args.backlash_deg is not None:  # shown in the output, and unused
-        raise StudyError("--backlash-deg has no effect with the backlash model none (the rigid gear, no play); "
-                         "leave it out, or choose --backlash-model deadzone or physical")
+    # --backlash-deg with the model none is taken, as SPEC's command line gives it with every model: the output's
+    # alpha_rad of 0 says that no play was simulated
     return sc
 
 

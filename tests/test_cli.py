@@ -138,8 +138,7 @@ BAD_INPUT = [
     (["simulate", "--model", ""], "the model file's name is empty"),
     (["limit-cycle", "--horizon", "20000"], "above the limit of 5e+06 points; shorten --horizon"),
     (["margins", "--plot", "{tmp}/b.bmp"], "use .png, .svg or .pdf"),
-    # the eighteenth session: a backlash size the rigid gear does not use was shown in the output
-    (["simulate", "--backlash-model", "none", "--backlash-deg", "5"], "--backlash-deg has no effect with the backlash model none"),
+    # the eighteenth session: a sweep of the backlash size the rigid gear does not use
     (["robustness", "--backlash-model", "none", "--sweep", "backlash-deg=0:2:1"], "gives one result for every size"),
     (["pareto", "--against", "cost"], "invalid choice: 'cost'"),
     (["pareto", "--seed=-1"], "--seed must be >= 0"),
