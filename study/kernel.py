@@ -177,7 +177,8 @@ def deref(typingctx, ref):
 @intrinsic
 def _matrix_view(typingctx, P, off, n, w):
     """``P[off:off + n * w]`` (a C-contiguous vector) as an (n, w) matrix: a view, as ``reshape`` gives it,
-    without ``reshape``'s checks, which in the full step made a population 15-50 % slower (measured)."""
+    without ``reshape``'s checks, which inlined in the full step made a population 1.1-1.5x as slow
+    (measured, alternated processes)."""
     ret = types.Array(types.float64, 2, "C")
 
     def codegen(context, builder, sig, args):
