@@ -480,9 +480,6 @@ def cmd_robustness(args) -> int:
                         ("--workers", args.workers != 1)):
         if args.monte_carlo is None and given:
             raise StudyError(f"{flag} belongs to --monte-carlo N; give both, or use --sweep")
-    if sc.backlash_model == "none" and (args.sweep or "").split("=")[0].strip() == "backlash-deg":
-        raise StudyError("--sweep backlash-deg with the backlash model none (the rigid gear, no play) gives one "
-                         "result for every size; choose --backlash-model deadzone or physical")
     d = robustness_report(model, None, args.gains, sweep_spec=args.sweep, monte_carlo_n=args.monte_carlo,
                           spread=DEFAULT_SPREAD if args.spread is None else args.spread, seed=args.seed,
                           workers=args.workers, scenario=sc, limit_cycles=args.limit_cycles, progress=True)

@@ -167,14 +167,15 @@ def _haupt_generation(rng, pop, cost, lo, hi, s: GASettings):
     beta = rng.random(nmate)
     # pair ic: mom's genes left of its crossover gene a, dad's right of it (the second child the other way), and
     # the blend at a: all pairs at once
+    pair = np.arange(nmate)
     mom, dad = pop[ma], pop[pa]
     left = np.arange(nvar)[None, :] < xp[:, None]
-    pm, pd_ = mom[np.arange(nmate), xp], dad[np.arange(nmate), xp]
+    pm, pd_ = mom[pair, xp], dad[pair, xp]
     children = np.empty((2 * nmate, nvar))
     children[0::2] = np.where(left, mom, dad)
     children[1::2] = np.where(left, dad, mom)
-    children[0::2][np.arange(nmate), xp] = pm - beta * (pm - pd_)
-    children[1::2][np.arange(nmate), xp] = pd_ + beta * (pm - pd_)
+    children[0::2][pair, xp] = pm - beta * (pm - pd_)
+    children[1::2][pair, xp] = pd_ + beta * (pm - pd_)
     pop[nkeep:] = children[: npop - nkeep]
     nmut = math.ceil((npop - 1) * nvar * s.mutation_rate)
     rows = rng.integers(1, npop, nmut)

@@ -121,10 +121,26 @@ def _gain_rows(plant, variant: str, gains):
 def _assemble(parts: _LoopParts, Ca: np.ndarray, Cb: np.ndarray | None) -> np.ndarray:
     """The loop matrices of rows ``Ca``, ``Cb`` (m, 6): the plant (``KEEP``), then the delays of ``a`` and of
     ``b`` (without ``b``'s when ``Cb`` is None: the loop without that undriven block)."""
-    n, npd = parts.A.shape[0], parts.Ap.shape[0]
-    size = n + 2 * npd if Cb is not None else n + npd
+    return _stack(parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Ca if Cb is None else Cb, Cb is not None)
+
+
+@njit(nogil=True)
+def _b_undriven(Cb, keep):
+    """Does no gain set's row of ``b`` (m, 6) touch the loop's states ``keep``? Then b's delay is undriven."""
+    for q in range(Cb.shape[0]):
+        for j in keep:
+            if Cb[q, j] != 0.0:  # NaN too: driven
+                return False
+    return True
+
+
+@njit(nogil=True)
+def _stack(fixed, B, Bp, Dp, keep, Ca, Cb, with_b):
+    """:func:`_assemble`'s matrices, allocated here (``Cb`` unused unless ``with_b``)."""
+    n, npd = B.shape[0], Bp.shape[0]
+    size = n + 2 * npd if with_b else n + npd
     out = np.empty((Ca.shape[0], size, size))
-    _assemble_into(parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Ca if Cb is None else Cb, Cb is not None, out)
+    _assemble_into(fixed, B, Bp, Dp, keep, Ca, Cb, with_b, out)
     return out
 
 
@@ -195,7 +211,7 @@ def _loop_stack(plant, variant: str, gains, pade_order: int):
     of ``b`` (then the matrices leave that block out: its poles are the Pade approximant's alone)."""
     Ca, Cb = _gain_rows(plant, variant, gains)
     parts = _loop_parts(plant, variant, pade_order)
-    undriven = not Cb[:, KEEP].any()
+    undriven = _b_undriven(Cb, KEEP)
     return _assemble(parts, Ca, None if undriven else Cb), parts, undriven
 
 
@@ -235,15 +251,8 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
 def _assemble_verdicts(fixed, B, Bp, Dp, keep, Ca, Cb, scale, scale_a, sigma_rel):
     """:func:`_loop_stack`'s loop matrices and their Routh verdicts (:func:`study.routh.verdicts`) in one call:
     returns the matrices, the verdicts and whether no gain set drives the delay of ``b``."""
-    undriven = True
-    for q in range(Cb.shape[0]):
-        for j in keep:
-            if Cb[q, j] != 0.0:
-                undriven = False
-    n, npd = B.shape[0], Bp.shape[0]
-    size = n + npd if undriven else n + 2 * npd
-    A = np.empty((Ca.shape[0], size, size))
-    _assemble_into(fixed, B, Bp, Dp, keep, Ca, Ca if undriven else Cb, not undriven, A)
+    undriven = _b_undriven(Cb, keep)
+    A = _stack(fixed, B, Bp, Dp, keep, Ca, Cb, not undriven)
     return A, routh.verdicts(A, scale_a if undriven else scale, sigma_rel), undriven
 
 

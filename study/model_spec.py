@@ -26,7 +26,7 @@ import hashlib
 import json
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -116,7 +116,8 @@ class PlantParams:
     Tc: float
 
     def as_dict(self) -> dict[str, float]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        # PLANT_KEYS are the fields (the loader builds a plant from them); dataclasses.fields took 3 us a call
+        return {name: getattr(self, name) for name in PLANT_KEYS}
 
 
 @dataclass(frozen=True)

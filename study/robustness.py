@@ -650,6 +650,9 @@ def robustness_report(model: Model, variant: str | None = None, gains=None, *, s
     if sweep_spec is not None:
         name, values = parse_sweep(sweep_spec) if isinstance(sweep_spec, str) else sweep_spec
         name = canonical_name(name)
+        if name == BACKLASH and sc.backlash_model == "none":
+            raise StudyError("--sweep backlash-deg with the backlash model none (the rigid gear, no play) gives one "
+                             "result for every size; choose --backlash-model deadzone or physical")
         df = sweep(model, None, sets, name, values, scenario=sc, engine=engine)
         extra = [column_name(name)] + (["Jm", "Jl"] if name == INERTIA_RATIO else [])
         out.update({"sweep": name, "rows": json_rows(df[extra + row_keys(sc)])})

@@ -19,7 +19,6 @@ metrics and the response's parameters are assembled.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -105,14 +104,9 @@ def finalise(acc, flags: int, n_switches: int, scenario: Scenario, stable_lin: b
 def run_params(model: Model, scenario: Scenario, gains, engine: str, extra: dict) -> dict:
     """Everything a response was computed from: model, scenario, gains, engine (and its own settings)."""
     return {"model": model.name, "model_path": model.path, **scenario.as_dict(),
-            "gains": dict(zip(GAIN_NAMES, map(float, gains))), "engine": engine, "plant": dict(_plant_dict(model.plant)),
+            "gains": dict(zip(GAIN_NAMES, map(float, gains))), "engine": engine, "plant": model.plant.as_dict(),
             **extra}
 
-
-@lru_cache(maxsize=64)
-def _plant_dict(plant) -> dict:
-    """``plant.as_dict()`` of a (frozen) plant, cached: :func:`run_params` hands out copies."""
-    return plant.as_dict()
 
 
 @dataclass(frozen=True)

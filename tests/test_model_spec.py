@@ -88,3 +88,14 @@ def test_the_pi_loop_has_a_step_of_its_own(tmp_path, model):
     f = write(tmp_path, PAPER.replace("h_pi = { value = 0.0015,", "h_pi = { value = -0.0015,", 1))
     with pytest.raises(study.StudyError, match=r"\[numerics\] h_pi must be > 0"):
         study.load_model(f)
+
+
+def test_a_plants_dict_is_its_fields_in_order():
+    # PlantParams.as_dict walks PLANT_KEYS, not dataclasses.fields: the two must name the same fields, in order
+    import dataclasses
+
+    from study.model_spec import PLANT_KEYS, PlantParams
+
+    plant = study.load_model().plant
+    assert tuple(f.name for f in dataclasses.fields(PlantParams)) == tuple(PLANT_KEYS)
+    assert plant.as_dict() == dataclasses.asdict(plant)
