@@ -227,10 +227,10 @@ lanes_jit = nb.njit(fastmath={"contract"}, error_model="numpy", _nrt=False)  # a
 
 
 @lanes_jit
-def _quiet_loop(F, h, bound, n, lanes):
+def _quiet_loop(F, reg, h, bound, n, lanes):
     s = 0.0
     for k in range(n):
-        kernel.lanes_quiet(F, 5, k, 4, h, bound, True, lanes)
+        kernel.lanes_quiet(F, reg, 1, 5, k, 4, h, bound, True, lanes)
         s += F[kernel.L_Q * len(lanes)]
     return s
 
@@ -256,7 +256,7 @@ def quiet_pieces(model, G):
     W = kernel.W_BLOCK
     F0 = block.F[: kernel.N_LROWS * W].copy()
     rows = []
-    for what, fn, args in (("the quiet test (lanes_quiet)", _quiet_loop, (S.h, S.bound)),
+    for what, fn, args in (("the quiet test (lanes_quiet)", _quiet_loop, (block.reg, S.h, S.bound)),
                            ("the metric piece (lanes_metric)", _metric_loop, (S.t_end, S.h, S.r0))):
         F = F0.copy()
         fn(F, *args, 10, kernel.LANES_BLOCK)

@@ -28,15 +28,15 @@ at a time:
 1. the quiet step of every lane as SIMD vectors: each lane holds its own copy
    of the rows it needs (its mode slot's maps, its gain set's controller rows)
    in one flat array ``F``, so the lanes run the same multiply-adds;
-   :func:`lanes_gather` reads the delayed interval's data from the block's
-   registers (lane innermost), :func:`lanes_map` gives the end state
+   :func:`lanes_map` reads the delayed interval's data from the block's
+   registers (lane innermost) and gives the end state
    ``x+ = Phi x + GamH U + aff``, the guards' values and slopes, the slope and
-   curvature of ``wl`` (as a third guard) and the register entries (emitted code, :func:`_quiet_rows`);
+   curvature of ``wl`` (as a third guard), and writes every lane's register
+   entries in place (emitted code, :func:`_quiet_rows`; a lane that is not
+   quiet overwrites its own in its full step);
    :func:`lanes_quiet` tests which lanes' steps stay quiet (the guards' Hermite
-   cubic test :func:`graze`, no echo of a past switch, smooth delayed signals)
-   and :func:`lanes_push` writes every lane's register entries (a lane that is
-   not quiet overwrites its own in its full step); :func:`lanes_metric` adds
-   the metric piece;
+   cubic test :func:`graze`, no echo of a past switch, smooth delayed signals);
+   :func:`lanes_metric` adds the metric piece;
 2. lane by lane, a lane whose step is not quiet runs :func:`full_step` for that step:
    :func:`fast_step` and :func:`guard_test`; where the delayed interval holds
    one past switch, :func:`echo_step` (the map of one input piece extended
@@ -1364,10 +1364,9 @@ def _layout(*sizes):
 
 # a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
-# rows of F: the state, its end, the delayed interval's Hermite data (a then b), the one-sided slopes of a and
-# b at the new grid point (left, right: a kink there when they differ), the guards at the step's
-# start (g0, g0', g1, g1') and at its end (then a third guard's: its value is wl's curvature, its slope wl's slope),
-# the register entries at the end (value, slope, curvature of a, then b); the metric: the piece's start (F_TPREV,
+# rows of F: the state, its end, the guards at the step's
+# start (g0, g0', g1, g1') and at its end (then a third guard's: its value is wl's curvature, its slope wl's slope);
+# the metric: the piece's start (F_TPREV,
 # F_YPREV, F_DYPREV, F_DDYPREV) and the next echo
 # (F_KNEXT), the quiet pieces' integrals since the lane's last fold (SUM_SLOTS), the running extremes
 # (EXT_SLOTS), the step quiet (1.0) or not, its piece to be split (1.0) or not, the lane live (1.0: not
@@ -1376,10 +1375,13 @@ def _layout(*sizes):
 # slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc; the third is wl: its value wl'' from
 # WLA, WLc and the inputs' rows WLB, its slope from row 1 of A, B, c: computed in the guards' loop, it runs as SIMD
 # vectors, which a loop of its own did not), and for a then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
-(L_X, L_XN, L_D, L_KINK, L_GS, L_GE, L_REG, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_LIVE, L_STALE, L_TURN, L_PHI,
+(L_X, L_XN, L_GS, L_GE, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_LIVE, L_STALE, L_TURN, L_PHI,
  L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_WLB, L_SIG, N_LROWS) = _layout(
-    NX, NX, 2 * NC, 4, 4, 6, 6, N_FST, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 3 * NX, 3, 3 * NX, 6, 3, 2,
-    2 * SIG_ROWS)
+    NX, NX, 4, 6, N_FST, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 3 * NX, 3, 3 * NX, 6, 3, 2, 2 * SIG_ROWS)
+# rows of the quiet step's emitted code that live in the block's registers, not in F (_register_places): the
+# delayed interval's Hermite data (a then b: value, slope, curvature at its start, then at its end) and the
+# register entries at the step's end (value, slope, curvature of a, then b)
+(L_D, L_REG, _) = (N_LROWS + off for off in _layout(2 * NC, 6))
 N_SLOT_ROWS = L_SIG - L_PHI  # a lane's rows that depend on its mode slot alone (Maps.slot_rows)
 L_WL2 = L_GE + 4  # the curvature of wl at the step's end: the third guard's value
 L_WL1 = L_GE + 5  # the slope of wl at the step's end: the third guard's slope
@@ -1485,27 +1487,13 @@ def reg_at(j, sig, col, W):
     return ((j * 2 + sig) * N_RCOL + col) * W
 
 
-@jit_step
-def lanes_gather(F, reg, ja, jb, jr, lanes):
-    """Every lane's Hermite data of the delayed interval (right limits at ``ja``, left limits at ``jb``), and the
-    one-sided slopes at the new grid point (``jr``), from the block's registers into F: SIMD copies."""
-    W = len(lanes)
-    for sig in range(2):
-        o = L_D + NC * sig
-        copy_lanes(F, o * W, reg, reg_at(ja, sig, RV, W), lanes)
-        copy_lanes(F, (o + 1) * W, reg, reg_at(ja, sig, RFR, W), lanes)
-        copy_lanes(F, (o + 2) * W, reg, reg_at(ja, sig, RSR, W), lanes)
-        copy_lanes(F, (o + 3) * W, reg, reg_at(jb, sig, RV, W), lanes)
-        copy_lanes(F, (o + 4) * W, reg, reg_at(jb, sig, RFL, W), lanes)
-        copy_lanes(F, (o + 5) * W, reg, reg_at(jb, sig, RSL, W), lanes)
-        copy_lanes(F, (L_KINK + 2 * sig) * W, reg, reg_at(jr, sig, RFL, W), lanes)
-        copy_lanes(F, (L_KINK + 2 * sig + 1) * W, reg, reg_at(jr, sig, RFR, W), lanes)
-
-
 # The quiet step's dot products (the map, the guards, the register entries) as code emitted for every lane at
 # once: one basic block of straight-line code, in vectors of VEC lanes (the copies' width: a row stored in
 # fours is read back in fours from the store buffer), or for a lane alone the map in vectors of its rows and
-# the rest in scalars; the independent chains side by side (_chains). Each multiply-add is
+# the rest in scalars; the independent chains side by side (_chains). The delayed interval's Hermite data
+# (rows L_D) are read from the block's registers, and the register entries at the new grid point (rows
+# L_REG) written there, in place (_register_places): a lane alone spent a sixth of its quiet step copying
+# them between the registers and F. Each multiply-add is
 # fused, in the order written, whatever W: the same bits alone and in a block by construction, where
 # numba's loops needed a column-by-column copy for the lone lane. The values stay in registers from the
 # map to the guards and signals, which numba's loops over F's rows reloaded (the gain: README, "Accuracy and speed").
@@ -1513,25 +1501,32 @@ def lanes_gather(F, reg, ja, jb, jr, lanes):
 
 class _LaneCode:
     """Loads, stores and arithmetic on lanes ``off .. off + VEC - 1`` (or the one lane) of F's rows, for the
-    codegen of an intrinsic; for a lane alone (W = 1), ``n`` consecutive rows at once."""
+    codegen of an intrinsic; for a lane alone (W = 1), ``n`` consecutive rows at once. A row of ``places``
+    (:func:`_register_places`) lives elsewhere: it is loaded from the first of its places, stored to all."""
 
-    def __init__(self, context, builder, F_type, F, W, off, n=None):
+    def __init__(self, context, builder, F_type, F, W, off, n=None, places=None):
         n = min(VEC, W) if n is None else n
         self.builder, self.W, self.off, self.n = builder, W, off, n
+        self.places = places or {}
         self.ty = ir.DoubleType() if n == 1 else ir.VectorType(ir.DoubleType(), n)
         self.base = context.make_array(F_type)(context, builder, F).data
         name = "llvm.fma.f64" if n == 1 else f"llvm.fma.v{n}f64"
         self._fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(self.ty, [self.ty] * 3), name)
 
-    def _ptr(self, r):
-        p = self.builder.gep(self.base, [ir.Constant(ir.IntType(64), r * self.W + self.off)])
-        return self.builder.bitcast(p, self.ty.as_pointer())
+    def _at(self, base, index):
+        return self.builder.bitcast(self.builder.gep(base, [index]), self.ty.as_pointer())
+
+    def _ptrs(self, r):
+        if r in self.places:
+            return [self._at(base, index) for base, index in self.places[r]]
+        return [self._at(self.base, ir.Constant(ir.IntType(64), r * self.W + self.off))]
 
     def load(self, r):
-        return self.builder.load(self._ptr(r), align=8)
+        return self.builder.load(self._ptrs(r)[0], align=8)
 
     def store(self, r, v):
-        self.builder.store(v, self._ptr(r), align=8)
+        for p in self._ptrs(r):
+            self.builder.store(v, p, align=8)
 
     def fma(self, a, b, c):
         """``c + a * b``, rounded once."""
@@ -1554,6 +1549,26 @@ class _LaneCode:
         v = self.builder.insert_element(ir.Constant(self.ty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
         return self.builder.shuffle_vector(v, ir.Constant(self.ty, ir.Undefined),
                                            ir.Constant(ir.VectorType(ir.IntType(32), self.n), [0] * self.n))
+
+
+def _register_places(context, builder, reg_type, reg, ja, jb, w, W, off):
+    """Where rows L_D and L_REG of lanes ``off ..`` live in the block's registers ``reg`` (:func:`reg_at`):
+    the delayed interval's data, right limits at entry ``ja`` and left limits at ``jb``; the new grid point's
+    entry ``w``, whose left and right limits are the same (a quiet step has no switch)."""
+    base = context.make_array(reg_type)(context, builder, reg).data
+    i64 = ir.IntType(64)
+
+    def at(j, sig, col):  # reg_at(j, sig, col, W) + off, with j a run-time entry
+        return builder.add(builder.mul(j, ir.Constant(i64, 2 * N_RCOL * W)),
+                           ir.Constant(i64, (sig * N_RCOL + col) * W + off))
+
+    places = {}
+    for sig in range(2):
+        for q, (j, col) in enumerate([(ja, RV), (ja, RFR), (ja, RSR), (jb, RV), (jb, RFL), (jb, RSL)]):
+            places[L_D + NC * sig + q] = [(base, at(j, sig, col))]
+        for q, cols in enumerate([(RV,), (RFL, RFR), (RSL, RSR)]):
+            places[L_REG + 3 * sig + q] = [(base, at(w, sig, col)) for col in cols]
+    return places
 
 
 def _chains(c, chains):
@@ -1588,11 +1603,11 @@ def _emit_map(c, with_b):
     return xn
 
 
-def _emit_map_rows(context, builder, F_type, F, with_b):
+def _emit_map_rows(context, builder, F_type, F, places, with_b):
     """The end state of a lane alone (W = 1), its rows as vectors (4 + 2): F holds a map's column ``j`` in
     consecutive rows (``L_PHI + NX j + i``), so one multiply-add of a column does four rows. Each row's
     multiply-adds are :func:`_emit_map`'s, in its order: the same bits. Returns the rows as scalars."""
-    one = _LaneCode(context, builder, F_type, F, 1, 0)
+    one = _LaneCode(context, builder, F_type, F, 1, 0, places=places)
     parts = [(0, _LaneCode(context, builder, F_type, F, 1, 0, n=VEC)),
              (VEC, _LaneCode(context, builder, F_type, F, 1, 0, n=NX - VEC))]
     columns = _map_columns(one, with_b)
@@ -1657,38 +1672,43 @@ def _emit_ends(c, xn, u, du, n_sig, h):
 
 
 @intrinsic
-def _quiet_rows(typingctx, F, h, has_b, lanes):
+def _quiet_rows(typingctx, F, reg, ja, jb, w, h, has_b, lanes):
     """The quiet step's map, guards and register entries of every lane (:func:`lanes_map`), emitted."""
     W = lanes.count
     assert W == 1 or W % VEC == 0, "a block's lanes come in whole vectors"
 
     def emit(context, builder, sig, args, with_b):
+        F_type, reg_type = sig.args[:2]
+        F_, reg_, ja_, jb_, w_, h_ = args[:6]
         for off in range(0, W, VEC):
+            places = _register_places(context, builder, reg_type, reg_, ja_, jb_, w_, W, off)
             if W == 1:
-                c, xn = _emit_map_rows(context, builder, sig.args[0], args[0], with_b)
+                c, xn = _emit_map_rows(context, builder, F_type, F_, places, with_b)
             else:
-                c = _LaneCode(context, builder, sig.args[0], args[0], W, off)
+                c = _LaneCode(context, builder, F_type, F_, W, off, places=places)
                 xn = _emit_map(c, with_b)
-            hv = c.splat(args[1])
+            hv = c.splat(h_)
             u, du = _end_inputs_code(c, hv)
             _emit_ends(c, xn, u, du, 2 if with_b else 1, hv)
 
     def codegen(context, builder, sig, args):
-        with builder.if_else(args[2]) as (with_b, without_b):
+        with builder.if_else(args[6]) as (with_b, without_b):
             with with_b:
                 emit(context, builder, sig, args, True)
             with without_b:
                 emit(context, builder, sig, args, False)
         return context.get_dummy_value()
 
-    return types.void(F, h, has_b, lanes), codegen
+    return types.void(F, reg, ja, jb, w, h, has_b, lanes), codegen
 
 
 @jit_step
-def lanes_map(F, h, has_b, lanes):
-    """The quiet step of every lane: the end state, the guards and their slopes, the curvature and slope of wl
-    (the third guard's value and slope), the register entries (rows L_XN, L_GE, L_REG of F)."""
-    _quiet_rows(F, h, has_b, lanes)
+def lanes_map(F, reg, ja, jb, w, h, has_b, lanes):
+    """The quiet step of every lane: from its delayed interval's data (the block's register entries ``ja``,
+    ``jb``), the end state, the guards and their slopes, the curvature and slope of wl (the third guard's
+    value and slope): rows L_XN, L_GE of F; and its register entries at the new grid point ``w`` (left =
+    right limits; a lane whose step is not quiet overwrites them after its full step, :func:`lane_full_step`)."""
+    _quiet_rows(F, reg, ja, jb, w, h, has_b, lanes)
 
 
 @jit_step
@@ -1722,10 +1742,10 @@ def _lane_grazes(F, W, l, h):
 
 
 @jit_step
-def lanes_quiet(F, jn, k, m, h, bound, may_be_quiet, lanes):
+def lanes_quiet(F, reg, jr, jn, k, m, h, bound, may_be_quiet, lanes):
     """Which lanes' steps stay quiet (row L_Q: 1.0 or 0.0; row L_STALE set for them): a live lane with no echo
     of a past switch in its delayed interval, both guards negative with no graze, smooth delayed signals at
-    the new grid point (rows L_KINK), a bounded state.
+    the new grid point (their left and right slopes equal in register entry ``jr``), a bounded state.
 
     The tests without branches run as SIMD vectors first; the graze test (:func:`graze`) only for a lane
     where a guard's slope turns from rising to falling in the step (row L_TURN).
@@ -1739,7 +1759,8 @@ def lanes_quiet(F, jn, k, m, h, bound, may_be_quiet, lanes):
         for g in range(2):
             q = q & (not (F[(L_GE + 2 * g) * W + l] >= 0.0))
             turns = turns | ((F[(L_GS + 2 * g + 1) * W + l] > 0.0) & (F[(L_GE + 2 * g + 1) * W + l] < 0.0))
-        kink = (F[L_KINK * W + l] != F[(L_KINK + 1) * W + l]) | (F[(L_KINK + 2) * W + l] != F[(L_KINK + 3) * W + l])
+        kink = ((reg[reg_at(jr, 0, RFL, W) + l] != reg[reg_at(jr, 0, RFR, W) + l])
+                | (reg[reg_at(jr, 1, RFL, W) + l] != reg[reg_at(jr, 1, RFR, W) + l]))
         q = q & (not (smooth_at & kink)) & (abs(F[L_XN * W + l]) <= bound) & (abs(F[(L_XN + 1) * W + l]) <= bound)
         F[L_Q * W + l] = 1.0 if q else 0.0
         F[L_TURN * W + l] = 1.0 if q & turns else 0.0
@@ -1748,22 +1769,6 @@ def lanes_quiet(F, jn, k, m, h, bound, may_be_quiet, lanes):
             F[L_Q * W + l] = 0.0
     for l in range(W):
         F[L_STALE * W + l] = 1.0 if F[L_Q * W + l] != 0.0 else F[L_STALE * W + l]
-
-
-@jit_step
-def lanes_push(F, reg, w, has_b, lanes):
-    """Every lane's register entries at grid point ``w`` from its rows L_REG (left = right limits): SIMD copies.
-
-    A lane whose step is not quiet overwrites its entries after its full step (:func:`lane_full_step`).
-    """
-    W = len(lanes)
-    for sig in range(2 if has_b else 1):
-        o = L_REG + 3 * sig
-        copy_lanes(reg, reg_at(w, sig, RV, W), F, o * W, lanes)
-        copy_lanes(reg, reg_at(w, sig, RFL, W), F, (o + 1) * W, lanes)
-        copy_lanes(reg, reg_at(w, sig, RFR, W), F, (o + 1) * W, lanes)
-        copy_lanes(reg, reg_at(w, sig, RSL, W), F, (o + 2) * W, lanes)
-        copy_lanes(reg, reg_at(w, sig, RSR, W), F, (o + 2) * W, lanes)
 
 
 @jit_step
@@ -2016,10 +2021,10 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
     ``nsw``, on W = ``len(lanes)`` lanes (the lanes from ``n_live`` on idle); returns the record count (a
     trajectory is kept with W = 1 only).
 
-    Each grid step: every lane's Hermite data of its delayed interval into F
-    (:func:`lanes_gather`), the quiet step of all lanes (:func:`lanes_map`), the
-    test of which stay quiet (:func:`lanes_quiet`) and their register entries
-    (:func:`lanes_push`); then lane by lane, a live lane that is not quiet runs the
+    Each grid step: the quiet step of all lanes, from the Hermite data of their
+    delayed intervals in the registers, which it writes their entries into
+    (:func:`lanes_map`), the test of which stay quiet (:func:`lanes_quiet`); then
+    lane by lane, a live lane that is not quiet runs the
     scalar full step (:func:`lane_full_step`); then the metric pieces of the quiet
     lanes (:func:`lanes_metric`; those to be split, one by one), and every lane's
     end becomes its start (:func:`lanes_commit`). A lane alone (W = 1) defers its
@@ -2046,13 +2051,11 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
         ja_k, jb = delayed_interval(k, m, ja, R)
         jn = k + 1 - m
         jr = right_limit_entry(k, m, jb, R)
-        lanes_gather(F, reg, ja_k, jb, jr, lanes)
-        lanes_map(F, h, has_b, lanes)
+        lanes_map(F, reg, ja_k, jb, w, h, has_b, lanes)
         # the delayed signals jump (t = Td) at the new grid point, or the load steps: a full step for all
         may_be_quiet = k < k_end and k + 1 != k_load and jn != 0
         t1 = (k + 1) * h
-        lanes_quiet(F, jn, k, m, h, bound, may_be_quiet, lanes)
-        lanes_push(F, reg, w, has_b, lanes)
+        lanes_quiet(F, reg, jr, jn, k, m, h, bound, may_be_quiet, lanes)
         for l in range(W):
             if F[L_Q * W + l] != 0.0:
                 if W == 1:

@@ -150,14 +150,23 @@ def test_a_switchs_echo_is_not_a_slow_step_where_its_own_echo_needs_none(model, 
     assert slow_per_switch * n <= ist[kernel.S_NSLOW] <= slow_per_switch * n + 2  # + the short last step
 
 
-def _quiet_rows_reference(F, W, h, has_b):
-    """The quiet step's map, guards and register entries of every lane, from F's rows, in numpy (kernel's
-    row layout; no fused multiply-adds, so equal to the emitted code to rounding)."""
+def _delayed_data(reg, W, ja, jb):
+    """Rows (2 NC, W) of the delayed interval's Hermite data of every lane, read from the block's registers:
+    per signal, value, right slope and curvature at entry ``ja``, value, left slope and curvature at ``jb``."""
+    from study import kernel as k
+
+    cols = [(ja, k.RV), (ja, k.RFR), (ja, k.RSR), (jb, k.RV), (jb, k.RFL), (jb, k.RSL)]
+    return np.array([reg[k.reg_at(j, sig, col, W):k.reg_at(j, sig, col, W) + W] for sig in range(2) for j, col in cols])
+
+
+def _quiet_rows_reference(F, d, W, h, has_b):
+    """The quiet step's map, guards and register entries of every lane, from F's rows and the delayed data d
+    (:func:`_delayed_data`), in numpy (kernel's row layout; no fused multiply-adds, so equal to the emitted
+    code to rounding)."""
     from study import kernel as k
 
     R = F.reshape(-1, W)  # row r of every lane
     NX, NC = k.NX, k.NC
-    d = R[k.L_D:k.L_D + 2 * NC]
     gam = R[k.L_GAM:k.L_GAM + NX * 2 * NC].reshape(2 * NC, NX, W)  # column j of GamH, entry i
     phi = R[k.L_PHI:k.L_PHI + NX * NX].reshape(NX, NX, W)
     xn = R[k.L_AFF:k.L_AFF + NX] + np.einsum("jil,jl->il", gam[:NC], d[:NC]) + np.einsum("jil,jl->il", phi,
@@ -188,25 +197,34 @@ def _quiet_rows_reference(F, W, h, has_b):
 @pytest.mark.parametrize("W", [1, 8])
 @pytest.mark.parametrize("has_b", [False, True])
 def test_the_emitted_quiet_step_computes_the_map_guards_and_register_entries(W, has_b):
-    # the emitted code (kernel._quiet_rows) indexes F's rows itself: checked here against the formulas, on random
-    # rows, for a lone lane (scalars) and a block (vectors of four lanes); the rows it must not touch stay put
+    # the emitted code (kernel._quiet_rows) indexes F's rows and the registers' entries itself: checked here
+    # against the formulas, on random rows and registers, for a lone lane (scalars) and a block (vectors of four
+    # lanes); what it must not touch stays put
     from study import kernel as k
 
     rng = np.random.default_rng(W + 2 * has_b)
+    m = 4
     F = rng.standard_normal(k.N_LROWS * W)
+    reg = rng.standard_normal((m + 3) * k.REG_COLS * W)
+    ja, jb, w = 2, 3, 0  # the delayed interval's entries and the new grid point's (the ring of m + 2, as run_block's)
     h = 1.5e-3
-    before = F.copy()
-    k.lanes_map(F, h, has_b, (0.0,) * W)
-    ref = _quiet_rows_reference(before, W, h, has_b)
+    before, reg_before = F.copy(), reg.copy()
+    k.lanes_map(F, reg, ja, jb, w, h, has_b, (0.0,) * W)
+    ref = _quiet_rows_reference(before, _delayed_data(reg_before, W, ja, jb), W, h, has_b)
     R = F.reshape(-1, W)
     np.testing.assert_allclose(R[k.L_XN:k.L_XN + k.NX], ref["xn"], rtol=1e-12, atol=1e-12)
     for g in range(3):
         np.testing.assert_allclose(R[k.L_GE + 2 * g:k.L_GE + 2 * g + 2], ref[f"g{g}"], rtol=1e-12, atol=1e-12)
+    written = set()
     for sig in range(2 if has_b else 1):
-        np.testing.assert_allclose(R[k.L_REG + 3 * sig:k.L_REG + 3 * sig + 3], ref[f"reg{sig}"], rtol=1e-12,
-                                   atol=1e-12)
-    written = {*range(k.L_XN, k.L_XN + k.NX), *range(k.L_GE, k.L_GE + 6),
-               *range(k.L_REG, k.L_REG + (6 if has_b else 3))}
+        for q, cols in enumerate([(k.RV,), (k.RFL, k.RFR), (k.RSL, k.RSR)]):  # left = right limits
+            for col in cols:
+                o = k.reg_at(w, sig, col, W)
+                np.testing.assert_allclose(reg[o:o + W], ref[f"reg{sig}"][q], rtol=1e-12, atol=1e-12)
+                written.update(range(o, o + W))
+    kept = [i for i in range(reg.size) if i not in written]
+    np.testing.assert_array_equal(reg[kept], reg_before[kept])
+    written = {*range(k.L_XN, k.L_XN + k.NX), *range(k.L_GE, k.L_GE + 6)}
     kept = [r for r in range(k.N_LROWS) if r not in written]
     np.testing.assert_array_equal(R[kept], before.reshape(-1, W)[kept])
 
