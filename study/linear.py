@@ -236,10 +236,9 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     """
     Ca, Cb = _gain_rows(plant, variant, gains)
     parts = _loop_parts(plant, variant, pade_order)
-    A, verdict, undriven = _assemble_verdicts(parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Cb, parts.scale,
-                                              parts.scale_a, routh.SIGMA_REL)
-    stable = verdict == routh.STABLE
-    if not verdict.all():  # a verdict UNDECIDED (0): within the margin of the boundary
+    A, verdict, stable, decided, undriven = _assemble_verdicts(parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Cb,
+                                                               parts.scale, parts.scale_a, routh.SIGMA_REL)
+    if not decided:  # a verdict UNDECIDED: within the margin of the boundary
         near = np.flatnonzero(verdict == routh.UNDECIDED)
         stable[near] = _max_real_eigenvalue(A[near]) < 0.0
     if undriven and not _pade_max_real(plant.Td, pade_order) < 0.0:
@@ -250,10 +249,12 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
 @njit(nogil=True)
 def _assemble_verdicts(fixed, B, Bp, Dp, keep, Ca, Cb, scale, scale_a, sigma_rel):
     """:func:`_loop_stack`'s loop matrices and their Routh verdicts (:func:`study.routh.verdicts`) in one call:
-    returns the matrices, the verdicts and whether no gain set drives the delay of ``b``."""
+    returns the matrices, the verdicts, which are STABLE, whether none is UNDECIDED, and whether no gain set
+    drives the delay of ``b``."""
     undriven = _b_undriven(Cb, keep)
     A = _stack(fixed, B, Bp, Dp, keep, Ca, Cb, not undriven)
-    return A, routh.verdicts(A, scale_a if undriven else scale, sigma_rel), undriven
+    verdict = routh.verdicts(A, scale_a if undriven else scale, sigma_rel)
+    return A, verdict, verdict == routh.STABLE, not np.any(verdict == routh.UNDECIDED), undriven
 
 
 def _max_real_eigenvalue(A: np.ndarray) -> np.ndarray:

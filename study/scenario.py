@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 from .errors import StudyError
 from .model_spec import BACKLASH_MODELS
@@ -128,11 +129,17 @@ class Scenario:
         """The model file's defaults (backlash, horizon, r0), with the given keyword overrides (None: default)."""
         kw = dict(backlash_model=model.backlash_model, backlash_deg=model.backlash_deg, horizon=model.horizon,
                   r0=model.r0)
-        unknown = set(overrides) - {f.name for f in dataclasses.fields(cls)}
+        unknown = overrides.keys() - SCENARIO_FIELDS
         if unknown:
             raise StudyError(f"unknown scenario setting(s) {sorted(unknown)}")
         kw.update({k: v for k, v in overrides.items() if v is not None})
-        return cls(**kw)
+        if cls is not Scenario:
+            return cls(**kw)
+        try:  # simulate() builds one a call: the same settings give the same (frozen, validated) scenario
+            names = tuple(sorted(kw))
+            return _scenario(names, *(kw[k] for k in names))
+        except TypeError:  # a setting that cannot be hashed (a list, say): validated afresh, and refused there
+            return cls(**kw)
 
     def replace(self, **changes) -> Scenario:
         return dataclasses.replace(self, **changes)
@@ -157,3 +164,13 @@ class Scenario:
                 "play": self.play, "alpha_rad": self.alpha, "horizon_s": self.horizon, "r0": self.r0,
                 **({"load_step_nm": self.load_step_nm, "load_step_time_s": self.load_step_time_s} if self.has_load_step
                    else {})}
+
+
+SCENARIO_FIELDS = frozenset(f.name for f in dataclasses.fields(Scenario))
+
+
+@lru_cache(maxsize=256, typed=True)
+def _scenario(names: tuple, *values) -> Scenario:
+    """:class:`Scenario` of the settings ``names``, ``values``, cached; typed, so that ``True`` and ``1`` (one
+    refused, the other taken) are kept apart."""
+    return Scenario(**dict(zip(names, values)))

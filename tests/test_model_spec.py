@@ -99,3 +99,16 @@ def test_a_plants_dict_is_its_fields_in_order():
     plant = study.load_model().plant
     assert tuple(f.name for f in dataclasses.fields(PlantParams)) == tuple(PLANT_KEYS)
     assert plant.as_dict() == dataclasses.asdict(plant)
+
+
+def test_a_scenario_from_the_model_is_validated_whatever_was_built_before(model):
+    # Scenario.from_model caches its scenarios (simulate() builds one a call): a value refused must stay refused
+    # after an equal-comparing one was taken (True == 1), and a value that cannot be hashed is still checked
+    sc = study.Scenario.from_model(model, variant="pi", horizon=1)
+    assert sc.horizon == 1.0 and isinstance(sc.horizon, float)
+    assert study.Scenario.from_model(model, variant="pi", horizon=1.0) == sc
+    for bad, pattern in ((True, "must be a number"), ([1], "must be a number"), (-1, "must be > 0")):
+        with pytest.raises(study.StudyError, match=pattern):
+            study.Scenario.from_model(model, variant="pi", horizon=bad)
+    with pytest.raises(study.StudyError, match="unknown scenario setting"):
+        study.Scenario.from_model(model, variant="pi", horizn=1.0)
