@@ -127,3 +127,16 @@ def test_a_matlab_elite_count_outside_the_population_is_refused(elite):
     with pytest.raises(StudyError, match=r"elite count \(matlab_elite_count\) must be in \[0, population\)"):
         GASettings(reading="matlab", population=6, elite_count=elite).validate()
     GASettings(reading="matlab", population=6, elite_count=5).validate()
+
+
+def test_the_history_median_is_numpys_to_the_bit():
+    # ga.median replaces numpy.median in every generation's record: the same value for odd and even counts, ties
+    # and the finite penalties of J (never NaN)
+    from study.ga import median
+
+    rng = np.random.default_rng(11)
+    for n in [1, 2, 3, 4, 39, 40, 41, 100]:
+        for _ in range(50):
+            x = rng.choice([rng.random(), 1e5 + rng.random(), 1e7], size=n)  # ties and penalties
+            x = np.where(rng.random(n) < 0.5, x, rng.standard_normal(n) * 10.0 ** rng.integers(-8, 8, n))
+            assert median(x) == float(np.median(x)), (n, x)
