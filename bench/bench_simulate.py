@@ -6,7 +6,9 @@ uniformly within +-30 % of them. Every engine is timed here, in the same run:
 the solve_ivp oracle of the tests, the kernel as it was before issue 8
 (``bench/baseline``, frozen), today's exact engine and the CasADi cross-check.
 A shared core moves absolute times by tens of percent; the ratios are the part
-to trust. Accuracy is the relative ITAE error against the oracle.
+to trust, and so today's engine and the kernel before issue 8 are timed in
+turn, a few calls of each at a time (``timeit_in_turn``). Accuracy is the relative ITAE
+error against the oracle.
 
 Also measured: the peak memory of ``simulate --json`` at 5 s and at 2000 s
 (the delay register is a ring of ``m + 2`` entries, so it should not grow), and
@@ -42,6 +44,23 @@ VARIANT, BM, HORIZON = "pi", "physical", 5.0
 # "x flop limit" says how far each is from running today's work at SUSTAINED_FLOPS.
 FLOPS_PER_STEP = 2 * (72 + 6 + 8 + 8 + 8 + 26 + 32 + 8 + 8)
 SUSTAINED_FLOPS = 10e9  # a sustained SIMD rate of one core (the flop limit's convention of the issue)
+
+
+def timeit_in_turn(fns: dict, rounds: int, calls: int = 1) -> dict:
+    """Each of ``fns`` (name -> callable) timed ``calls`` times in a row, in turn, over ``rounds`` rounds (a a a,
+    b b b, a a a, b b b, ...): a spell of this shared host's load then falls on all of them, so that their
+    ratios hold within the run (timed one after the other, a ratio moved by a tenth between runs), while the
+    calls in a row keep their caches warm, as a loop of calls does. Returns name -> (median, best, last
+    result) of every call's time."""
+    ts = {name: [] for name in fns}
+    out = {}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            for _ in range(calls):
+                t0 = time.perf_counter()
+                out[name] = fn()
+                ts[name].append(time.perf_counter() - t0)
+    return {name: (float(np.median(t)), float(np.min(t)), out[name]) for name, t in ts.items()}
 
 
 def timeit(fn, repeat=7, number=1):
@@ -117,14 +136,20 @@ def main():
     print("exact engine and the kernel before issue 8 ...", flush=True)
     study.simulate(model, scenario=sc)  # compile / load the caches
     evaluate_v1(model, VARIANT, G40[:2], BM, alpha, HORIZON)
-    t_v1, b_v1, (a1, _, n1) = timeit(lambda: evaluate_v1(model, VARIANT, gains[None, :], BM, alpha, HORIZON), repeat=15)
-    t_v1_40, b_v1_40, (a40, _, _) = timeit(lambda: evaluate_v1(model, VARIANT, G40, BM, alpha, HORIZON), repeat=7)
-    t_v1_1000, b_v1_1000, _ = timeit(lambda: evaluate_v1(model, VARIANT, G1000, BM, alpha, HORIZON), repeat=2)
-    t_json, b_json, r_json = timeit(lambda: study.simulate(model, scenario=sc, trajectory=False), repeat=50)
-    t_traj, b_traj, r_traj = timeit(lambda: study.simulate(model, scenario=sc), repeat=50)
-    t_kern, b_kern, (acc, _, _) = timeit(lambda: ExactEngine.run_many(model, sc, gains[None, :]), repeat=50)
-    t_40, b_40, df40 = timeit(lambda: study.evaluate(model, gains=G40, scenario=sc), repeat=7)
-    t_1000, b_1000, df1000 = timeit(lambda: study.evaluate(model, gains=G1000, scenario=sc), repeat=2)
+    one = timeit_in_turn({
+        "v1": lambda: evaluate_v1(model, VARIANT, gains[None, :], BM, alpha, HORIZON),
+        "json": lambda: study.simulate(model, scenario=sc, trajectory=False),
+        "traj": lambda: study.simulate(model, scenario=sc),
+        "kern": lambda: ExactEngine.run_many(model, sc, gains[None, :]),
+    }, rounds=10, calls=5)
+    (t_v1, b_v1, (a1, _, n1)), (t_json, b_json, r_json), (t_traj, b_traj, r_traj), (t_kern, b_kern, (acc, _, _)) = (
+        one[k] for k in ("v1", "json", "traj", "kern"))
+    pop40 = timeit_in_turn({"v1": lambda: evaluate_v1(model, VARIANT, G40, BM, alpha, HORIZON),
+                            "today": lambda: study.evaluate(model, gains=G40, scenario=sc)}, rounds=5, calls=2)
+    (t_v1_40, b_v1_40, (a40, _, _)), (t_40, b_40, df40) = pop40["v1"], pop40["today"]
+    pop1000 = timeit_in_turn({"v1": lambda: evaluate_v1(model, VARIANT, G1000, BM, alpha, HORIZON),
+                              "today": lambda: study.evaluate(model, gains=G1000, scenario=sc)}, rounds=3)
+    (t_v1_1000, b_v1_1000, _), (t_1000, b_1000, _) = pop1000["v1"], pop1000["today"]
     err = abs(r_json.metrics["itae"] / itae_ref - 1)
     err40 = rel(df40["itae"].to_numpy()[:8], pop_ref)
     rows += [
