@@ -343,8 +343,10 @@ def _run_specs(out: Path, specs, model, settings, workers, client, progress, gri
     if progress and todo:
         from tqdm import tqdm
 
+        # a bar only on a terminal (None: tqdm asks the stream), as the GA's and the Monte Carlo's: a log of
+        # `make report` took an update a run
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", file=sys.stderr,
-                   desc="campaign", dynamic_ncols=True)
+                   desc="campaign", dynamic_ncols=True, disable=None)
 
     def finished(spec, result):
         nonlocal n_set_aside

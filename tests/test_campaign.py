@@ -92,6 +92,14 @@ def test_r0_and_the_ga_knobs_reach_the_runs(tmp_path):
     assert base["kp"].iloc[0] == big["kp"].iloc[0] and base["itae"].iloc[0] != big["itae"].iloc[0]
 
 
+def test_a_campaign_shows_its_progress_bar_on_a_terminal_only(tmp_path, capsys):
+    # a log (make report > log, CI) took an update of the bar a run; the GA's and the Monte Carlo's were already
+    # terminal-only
+    run_campaign(tmp_path / "a", variants=("pi",), seeds=(0,), ga_overrides={"population": 4, "generations": 1},
+                 progress=True)
+    assert "campaign" not in capsys.readouterr().err
+
+
 def test_an_unreachable_scheduler_is_one_line_after_the_timeout_and_writes_nothing(tmp_path, cli):
     from study.campaign import SCHEDULER_TIMEOUT_S
 
