@@ -1364,15 +1364,13 @@ def _layout(*sizes):
 
 # a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
-# rows of F: the state, its end, the guards at the step's
-# start (g0, g0', g1, g1') and at its end (then a third guard's: its value is wl's curvature, its slope wl's slope);
-# the metric: the piece's start (F_TPREV,
-# F_YPREV, F_DYPREV, F_DDYPREV) and the next echo
-# (F_KNEXT), the quiet pieces' integrals since the lane's last fold (SUM_SLOTS), the running extremes
-# (EXT_SLOTS), the step quiet (1.0) or not, its piece to be split (1.0) or not, the lane live (1.0: not
-# diverged, not idle), its slope right of the step's start stale (1.0: the last step was quiet), a guard's
-# slope turning from rising to falling in the step (1.0: a graze to test); then the lane's rows: its
-# slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc; the third is wl: its value wl'' from
+# rows of F: the state, its end, the guards at the step's start (g0, g0', g1, g1') and at its end (then a third
+# guard's: its value is wl's curvature, its slope wl's slope); the metric: the piece's start (F_TPREV, F_YPREV,
+# F_DYPREV, F_DDYPREV) and the next echo (F_KNEXT), the quiet pieces' integrals since the lane's last fold
+# (SUM_SLOTS), the running extremes (EXT_SLOTS), the step quiet (1.0) or not, its piece to be split (1.0) or not,
+# the lane live (1.0: not diverged, not idle), its slope right of the step's start stale (1.0: the last step was
+# quiet), a guard's slope turning from rising to falling in the step (1.0: a graze to test); then the lane's rows:
+# its slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc; the third is wl: its value wl'' from
 # WLA, WLc and the inputs' rows WLB, its slope from row 1 of A, B, c: computed in the guards' loop, it runs as SIMD
 # vectors, which a loop of its own did not), and for a then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
 (L_X, L_XN, L_GS, L_GE, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_LIVE, L_STALE, L_TURN, L_PHI,
@@ -1557,10 +1555,11 @@ def _register_places(context, builder, reg_type, reg, ja, jb, w, W, off):
     entry ``w``, whose left and right limits are the same (a quiet step has no switch)."""
     base = context.make_array(reg_type)(context, builder, reg).data
     i64 = ir.IntType(64)
+    offset = reg_at.py_func  # the layout, at code generation
+    stride = offset(1, 0, 0, W)  # reg_at is linear in the entry j: an entry's stride and each column's offset
 
     def at(j, sig, col):  # reg_at(j, sig, col, W) + off, with j a run-time entry
-        return builder.add(builder.mul(j, ir.Constant(i64, 2 * N_RCOL * W)),
-                           ir.Constant(i64, (sig * N_RCOL + col) * W + off))
+        return builder.add(builder.mul(j, ir.Constant(i64, stride)), ir.Constant(i64, offset(0, sig, col, W) + off))
 
     places = {}
     for sig in range(2):

@@ -108,7 +108,6 @@ def run_params(model: Model, scenario: Scenario, gains, engine: str, extra: dict
             **extra}
 
 
-
 @dataclass(frozen=True)
 class Response:
     """A simulated step response with named signals, in the manner of python-control.
