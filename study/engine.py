@@ -202,9 +202,7 @@ class ExactEngine:
         acc = np.zeros((n, N_ACC))
         flags = np.zeros(n, np.int64)
         nsw = np.zeros(n, np.int64)
-        block = _block(S, M)
-        use_cached_kernel()
-        kernel.run_population(M, S, Rw, block, acc, flags, nsw, NO_RECORD)
+        run_kernel(M, S, Rw, _block(S, M), acc, flags, nsw, NO_RECORD)
         return acc, flags, nsw
 
     @staticmethod
@@ -212,10 +210,9 @@ class ExactEngine:
         """One gain set (4,), with its trajectory at the grid and at every switch when ``trajectory``."""
         M, S, Rw = kernel_inputs(model, scenario, gains[None, :])
         block = _block(S, M)
-        use_cached_kernel()
         acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
         if not trajectory:
-            kernel.run_population(M, S, Rw, block, acc, flags, nsw, NO_RECORD)
+            run_kernel(M, S, Rw, block, acc, flags, nsw, NO_RECORD)
             return Trace(acc[0], int(flags[0]), int(nsw[0]))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
             raise StudyError(f"a trajectory of {S.n_steps:.3g} steps is above the limit of {MAX_TRAJECTORY_POINTS:.0e} "
@@ -224,7 +221,7 @@ class ExactEngine:
         extra = 2 * S.n_steps + 64  # room for the switches; grown and rerun in the rare case it is short
         while True:
             rec = new_record(S.n_steps + 1 + extra, extra)
-            nrec = kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec)  # acc, flags, nsw are rewritten
+            nrec = run_kernel(M, S, Rw, block, acc, flags, nsw, rec)  # acc, flags, nsw are rewritten
             if not (flags[0] & TRUNCATED or nsw[0] > extra) or extra > 10**8:
                 break
             extra *= 8
@@ -233,6 +230,40 @@ class ExactEngine:
                    "Ts": rec.Ts[:nrec].copy(), "Tm": rec.Tm[:nrec].copy(), "u": rec.u[:nrec].copy()}
         return Trace(acc[0], int(flags[0]) & ~TRUNCATED, int(nsw[0]), signals, rec.sw_t[:ns].copy(), rec.sw_mode[:ns].copy(),
                      {"h_s": S.h})
+
+
+_kernel_entry = None  # the compiled kernel's entry point, once the first call has picked it (run_kernel)
+
+
+def run_kernel(M, S, Rw, block, acc, flags, nsw, rec) -> int:
+    """``kernel.run_population`` on the arguments this module builds (:func:`kernel_inputs`, :func:`_block`,
+    :func:`new_record`); returns the number of trajectory points recorded.
+
+    numba's dispatcher types every argument of every call to pick the compiled version, and a NamedTuple has
+    no fast path there: about 10 us a call for the kernel's 63 arrays, against 3.7 us for the whole call of a
+    one-step run by the compiled entry point. The arguments built here have the same types in every call (the
+    same dtypes, dimensions and layouts, whatever the model and scenario:
+    ``tests/test_engine.py::test_the_kernel_takes_arguments_of_one_type_signature`` checks it), so after the
+    first call, which goes through the dispatcher (it loads or compiles the kernel), the entry point of the
+    version it picked is called directly. Code that builds its own arguments calls ``kernel.run_population``.
+    """
+    global _kernel_entry
+    entry = _kernel_entry
+    if entry is not None:
+        return entry(M, S, Rw, block, acc, flags, nsw, rec)
+    use_cached_kernel()
+    n = kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec)
+    _kernel_entry = _entry_point(kernel.run_population, (M, S, Rw, block, acc, flags, nsw, rec))
+    return n
+
+
+def _entry_point(dispatcher, args):
+    """The compiled entry point the dispatcher picks for ``args`` (the dispatcher itself where numba's internals
+    differ from 0.68's)."""
+    try:
+        return dispatcher.overloads[tuple(dispatcher.typeof_pyval(a) for a in args)].entry_point
+    except (AttributeError, KeyError, TypeError):
+        return dispatcher
 
 
 def kernel_is_cached() -> bool | None:

@@ -313,3 +313,33 @@ def test_a_process_that_compiles_the_kernel_gets_the_bits_of_one_that_finds_it_c
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.split() == ["True", "True"]
     np.testing.assert_array_equal(np.load(cold_wheel["acc_cold"]), np.load(tmp_path / "acc.npy"))
+
+
+def test_the_kernel_takes_arguments_of_one_type_signature(model):
+    """``engine.run_kernel`` calls the kernel's compiled entry point past numba's dispatcher, which would
+    otherwise type its 63 arrays at every call: right only while the engine's arguments have one type
+    signature, whatever the model, scenario, population and record. A drive of other parameters and step,
+    every variant and backlash model, a load step, populations of 1 and 11, with and without a trajectory."""
+    from study import engine, kernel
+    from study.accumulator import N_ACC
+    from study.engine import kernel_inputs, new_record
+
+    study.simulate(model, "pi", PAPER_GAINS, "physical", trajectory=False)  # the entry point picked
+    assert engine._kernel_entry is not None and engine._kernel_entry is not kernel.run_population  # numba 0.68
+    other = dataclasses.replace(model, numerics=Numerics(h=0.0005),
+                                plant=dataclasses.replace(model.plant, Td=0.004, Jl=2 * model.plant.Jl))
+    G = np.array(PAPER_GAINS) * np.linspace(0.8, 1.2, 11)[:, None]
+    cases = [(model, study.Scenario(variant=v, backlash_model=b, horizon=0.3), G[:1], new_record(0, 0))
+             for v in ("pi", "parallel", "feedback", "series") for b in ("none", "deadzone", "physical")]
+    cases += [(other, study.Scenario(variant="parallel", backlash_model="physical", horizon=0.3), G, new_record(0, 0)),
+              (model, study.Scenario(variant="pi", backlash_model="physical", horizon=0.3, load_step_nm=-0.5,
+                                     load_step_time_s=0.15), G[:1], new_record(500, 100))]
+    want = None
+    for mdl, sc, gains, rec in cases:
+        M, S, Rw = kernel_inputs(mdl, sc, gains)
+        args = (M, S, Rw, engine._block(S, M), np.zeros((len(gains), N_ACC)), np.zeros(len(gains), np.int64),
+                np.zeros(len(gains), np.int64), rec)
+        types = tuple(kernel.run_population.typeof_pyval(a) for a in args)
+        want = types if want is None else want
+        assert types == want, (sc, [i for i, (a, b) in enumerate(zip(types, want)) if a != b])
+    assert engine._entry_point(kernel.run_population, args) is engine._kernel_entry
