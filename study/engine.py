@@ -248,10 +248,10 @@ def run_kernel(M, S, Rw, block, acc, flags, nsw, rec) -> int:
     version it picked is called directly. Code that builds its own arguments calls ``kernel.run_population``.
     """
     global _kernel_entry
+    use_cached_kernel()
     entry = _kernel_entry
     if entry is not None:
         return entry(M, S, Rw, block, acc, flags, nsw, rec)
-    use_cached_kernel()
     n = kernel.run_population(M, S, Rw, block, acc, flags, nsw, rec)
     _kernel_entry = _entry_point(kernel.run_population, (M, S, Rw, block, acc, flags, nsw, rec))
     return n

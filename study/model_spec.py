@@ -27,6 +27,7 @@ import json
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -183,7 +184,7 @@ class Model:
                           sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()
 
-    @property
+    @cached_property  # a model is frozen
     def published_gains(self) -> tuple[float, float, float, float]:
         """Table 3's gains ``(kp, ki, kp1, kd1)``."""
         try:

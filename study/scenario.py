@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 from .errors import StudyError
 from .model_spec import BACKLASH_MODELS
@@ -144,7 +144,7 @@ class Scenario:
     def replace(self, **changes) -> Scenario:
         return dataclasses.replace(self, **changes)
 
-    @property
+    @cached_property  # a scenario is frozen; simulate() asks for these several times a call
     def alpha(self) -> float:
         """Half the play, rad (0 for the ``none`` model)."""
         return 0.0 if self.backlash_model == "none" else alpha_rad(self.backlash_deg, self.play)
@@ -153,7 +153,7 @@ class Scenario:
     def has_load_step(self) -> bool:
         return self.load_step_nm != 0.0
 
-    @property
+    @cached_property
     def dynamics(self) -> str:
         """The backlash model simulated: a play of zero is the rigid gear (``none``), not chattering on an edge."""
         return self.backlash_model if self.alpha > 0 else "none"

@@ -52,9 +52,17 @@ def check_gains(gains) -> np.ndarray:
         raise StudyError(f"gains must have 4 entries (kp, ki, kp1, kd1) per set, got shape {G.shape}")
     if G.shape[0] == 0:
         raise StudyError("gains: the population is empty; give at least one gain set (kp, ki, kp1, kd1)")
-    if not (G.min() >= 0.0 and G.max() <= MAX_GAIN):  # a NaN is the minimum and fails: a valid population passes
+    if not _in_range(G):
         _reject_gains(G)
     return G
+
+
+def _in_range(G: np.ndarray) -> bool:
+    """Every gain in ``[0, MAX_GAIN]`` (a NaN is not). A few gains are compared in Python: numpy's two
+    reductions took 7 of check_gains' 10 us for one gain set."""
+    if G.size <= 64:
+        return all(0.0 <= g <= MAX_GAIN for g in G.ravel().tolist())
+    return bool(G.min() >= 0.0 and G.max() <= MAX_GAIN)  # a NaN is the minimum and fails
 
 
 def _reject_gains(G: np.ndarray):

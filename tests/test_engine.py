@@ -343,3 +343,19 @@ def test_the_kernel_takes_arguments_of_one_type_signature(model):
         want = types if want is None else want
         assert types == want, (sc, [i for i, (a, b) in enumerate(zip(types, want)) if a != b])
     assert engine._entry_point(kernel.run_population, args) is engine._kernel_entry
+
+
+@pytest.mark.parametrize("n", [1, 16, 17, 300])  # a few gains are compared in Python, many by numpy
+@pytest.mark.parametrize("bad, message", [(np.nan, "finite"), (np.inf, "finite"), (-1e-300, ">= 0"),
+                                          (2e12, "at most 1e\\+12")])
+def test_a_bad_gain_anywhere_in_a_population_is_refused(n, bad, message):
+    from study.errors import StudyError
+    from study.simulation import check_gains
+
+    G = np.tile(np.array(PAPER_GAINS), (n, 1))
+    assert check_gains(G).shape == (n, 4)
+    for at in ((0, 0), (n - 1, 3), (n // 2, 1)):
+        B = G.copy()
+        B[at] = bad
+        with pytest.raises(StudyError, match=message):
+            check_gains(B)
