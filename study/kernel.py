@@ -1541,12 +1541,26 @@ class _LaneCode:
         return self.builder.extract_element(v, ir.Constant(ir.IntType(32), i))
 
     def splat(self, x):
-        """The scalar ``x`` in every lane."""
+        """The scalar ``x`` (a double or a boolean) in every lane."""
         if self.n == 1:
             return x
-        v = self.builder.insert_element(ir.Constant(self.ty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
-        return self.builder.shuffle_vector(v, ir.Constant(self.ty, ir.Undefined),
+        ty = ir.VectorType(x.type, self.n)
+        v = self.builder.insert_element(ir.Constant(ty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+        return self.builder.shuffle_vector(v, ir.Constant(ty, ir.Undefined),
                                            ir.Constant(ir.VectorType(ir.IntType(32), self.n), [0] * self.n))
+
+    def fabs(self, v):
+        name = "llvm.fabs.f64" if self.n == 1 else f"llvm.fabs.v{self.n}f64"
+        f = cgutils.get_or_insert_function(self.builder.module, ir.FunctionType(self.ty, [self.ty]), name)
+        return self.builder.call(f, [v])
+
+
+def _reg_index(builder, j, sig, col, W, off):
+    """``reg_at(j, sig, col, W) + off`` in emitted code, with ``j`` a run-time entry: reg_at is linear in j (its
+    Python function gives an entry's stride and each column's offset at code generation)."""
+    i64 = ir.IntType(64)
+    offset = reg_at.py_func
+    return builder.add(builder.mul(j, ir.Constant(i64, offset(1, 0, 0, W))), ir.Constant(i64, offset(0, sig, col, W) + off))
 
 
 def _register_places(context, builder, reg_type, reg, ja, jb, w, W, off):
@@ -1554,12 +1568,9 @@ def _register_places(context, builder, reg_type, reg, ja, jb, w, W, off):
     the delayed interval's data, right limits at entry ``ja`` and left limits at ``jb``; the new grid point's
     entry ``w``, whose left and right limits are the same (a quiet step has no switch)."""
     base = context.make_array(reg_type)(context, builder, reg).data
-    i64 = ir.IntType(64)
-    offset = reg_at.py_func  # the layout, at code generation
-    stride = offset(1, 0, 0, W)  # reg_at is linear in the entry j: an entry's stride and each column's offset
 
-    def at(j, sig, col):  # reg_at(j, sig, col, W) + off, with j a run-time entry
-        return builder.add(builder.mul(j, ir.Constant(i64, stride)), ir.Constant(i64, offset(0, sig, col, W) + off))
+    def at(j, sig, col):
+        return _reg_index(builder, j, sig, col, W, off)
 
     places = {}
     for sig in range(2):
@@ -1740,34 +1751,81 @@ def _lane_grazes(F, W, l, h):
     return False
 
 
+@intrinsic
+def _quiet_flags(typingctx, F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes):
+    """Rows L_Q, L_TURN and L_STALE of every lane (:func:`lanes_quiet_flags`), emitted as vector code of VEC lanes
+    (:func:`_emit_quiet_flags`). numba compiled the same tests as a loop over the lanes with a branch for
+    each test (and a negative index's wrap-around for each load): about 7 % of a population's time."""
+    W = lanes.count
+    assert W == 1 or W % VEC == 0, "a block's lanes come in whole vectors"
+
+    def codegen(context, builder, sig, args):
+        reg_base = context.make_array(sig.args[1])(context, builder, args[1]).data
+        for off in range(0, W, VEC):
+            c = _LaneCode(context, builder, sig.args[0], args[0], W, off)
+            _emit_quiet_flags(c, reg_base, *args[2:7])
+        return context.get_dummy_value()
+
+    return types.void(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes), codegen
+
+
+def _emit_quiet_flags(c, reg_base, jr, t_echo, smooth_at, bound, may_be_quiet):
+    """:func:`_quiet_flags` for the lanes of ``c``: each comparison is Python's, NaN included (``not (a < b)``
+    is ``uge``, ``a != b`` is ``une``)."""
+    b = c.builder
+    zero, one = c.splat(ir.Constant(ir.DoubleType(), 0.0)), c.splat(ir.Constant(ir.DoubleType(), 1.0))
+
+    def entry(sig, col):  # the new grid point's register entry (jr), lanes of c
+        return b.load(c._at(reg_base, _reg_index(b, jr, sig, col, c.W, c.off)), align=8)
+
+    kink = b.or_(b.fcmp_unordered("!=", entry(0, RFL), entry(0, RFR)), b.fcmp_unordered("!=", entry(1, RFL), entry(1, RFR)))
+    tests = [
+        b.fcmp_unordered("!=", c.load(L_LIVE), zero),  # a live lane
+        b.fcmp_unordered(">=", c.load(L_FST + F_KNEXT), c.splat(t_echo)),  # no echo of a switch in its interval
+        b.fcmp_unordered("<", c.load(L_GE), zero),  # both guards negative at the end
+        b.fcmp_unordered("<", c.load(L_GE + 2), zero),
+        b.not_(b.and_(c.splat(smooth_at), kink)),  # smooth delayed signals at the new grid point
+        b.fcmp_ordered("<=", c.fabs(c.load(L_XN)), c.splat(bound)),  # a bounded state
+        b.fcmp_ordered("<=", c.fabs(c.load(L_XN + 1)), c.splat(bound)),
+    ]
+    q = c.splat(may_be_quiet)
+    for t in tests:
+        q = b.and_(q, t)
+    turns = [b.and_(b.fcmp_ordered(">", c.load(L_GS + 2 * g + 1), zero), b.fcmp_ordered("<", c.load(L_GE + 2 * g + 1), zero))
+             for g in range(2)]  # a guard's slope turns from rising to falling
+    turn = b.and_(q, b.or_(*turns))
+    c.store(L_Q, b.select(q, one, zero))
+    c.store(L_TURN, b.select(turn, one, zero))
+    c.store(L_STALE, b.select(b.and_(q, b.not_(turn)), one, c.load(L_STALE)))
+
+
+@jit_step
+def lanes_quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes):
+    """Rows L_Q, L_TURN and L_STALE of every lane: L_Q for a live lane with no echo of a past switch in its
+    delayed interval (its next kink not before ``t_echo``), both guards negative, smooth delayed signals at
+    the new grid point where ``smooth_at`` (their left and right slopes equal in register entry ``jr``), a
+    bounded state; L_TURN where such a lane's guard slope turns from rising to falling (its graze is tested
+    apart, :func:`lanes_quiet`), L_STALE set where L_Q and not L_TURN (the emitted :func:`_quiet_flags`)."""
+    _quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes)
+
+
 @jit_step
 def lanes_quiet(F, reg, jr, jn, k, m, h, bound, may_be_quiet, lanes):
     """Which lanes' steps stay quiet (row L_Q: 1.0 or 0.0; row L_STALE set for them): a live lane with no echo
     of a past switch in its delayed interval, both guards negative with no graze, smooth delayed signals at
     the new grid point (their left and right slopes equal in register entry ``jr``), a bounded state.
 
-    The tests without branches run as SIMD vectors first; the graze test (:func:`graze`) only for a lane
-    where a guard's slope turns from rising to falling in the step (row L_TURN).
+    The tests without branches run as SIMD vectors first (:func:`lanes_quiet_flags`); the graze test
+    (:func:`graze`) only for a lane where a guard's slope turns from rising to falling in the step (row L_TURN).
     """
     W = len(lanes)
-    t_echo = (k - m + 1) * h
-    smooth_at = jn > 0
+    lanes_quiet_flags(F, reg, jr, (k - m + 1) * h, jn > 0, bound, may_be_quiet, lanes)
     for l in range(W):
-        q = may_be_quiet & (F[L_LIVE * W + l] != 0.0) & (not (F[(L_FST + F_KNEXT) * W + l] < t_echo))
-        turns = False
-        for g in range(2):
-            q = q & (not (F[(L_GE + 2 * g) * W + l] >= 0.0))
-            turns = turns | ((F[(L_GS + 2 * g + 1) * W + l] > 0.0) & (F[(L_GE + 2 * g + 1) * W + l] < 0.0))
-        kink = ((reg[reg_at(jr, 0, RFL, W) + l] != reg[reg_at(jr, 0, RFR, W) + l])
-                | (reg[reg_at(jr, 1, RFL, W) + l] != reg[reg_at(jr, 1, RFR, W) + l]))
-        q = q & (not (smooth_at & kink)) & (abs(F[L_XN * W + l]) <= bound) & (abs(F[(L_XN + 1) * W + l]) <= bound)
-        F[L_Q * W + l] = 1.0 if q else 0.0
-        F[L_TURN * W + l] = 1.0 if q & turns else 0.0
-    for l in range(W):
-        if F[L_TURN * W + l] != 0.0 and _lane_grazes(F, W, l, h):
-            F[L_Q * W + l] = 0.0
-    for l in range(W):
-        F[L_STALE * W + l] = 1.0 if F[L_Q * W + l] != 0.0 else F[L_STALE * W + l]
+        if F[L_TURN * W + l] != 0.0:
+            if _lane_grazes(F, W, l, h):
+                F[L_Q * W + l] = 0.0
+            else:
+                F[L_STALE * W + l] = 1.0
 
 
 @jit_step

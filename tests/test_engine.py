@@ -229,6 +229,67 @@ def test_the_emitted_quiet_step_computes_the_map_guards_and_register_entries(W, 
     np.testing.assert_array_equal(R[kept], before.reshape(-1, W)[kept])
 
 
+def _quiet_flags_reference(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, W):
+    """Rows L_Q, L_TURN, L_STALE of every lane by lanes_quiet's tests as Python writes them (NaN included)."""
+    from study import kernel as k
+
+    R = F.reshape(-1, W)
+    q_all, turn_all, stale = np.zeros(W), np.zeros(W), R[k.L_STALE].copy()
+    for lane in range(W):
+        def r(row, lane=lane):
+            return float(R[row, lane])
+
+        def e(sig, col, lane=lane):
+            return float(reg[k.reg_at(jr, sig, col, W) + lane])
+
+        kink = (e(0, k.RFL) != e(0, k.RFR)) | (e(1, k.RFL) != e(1, k.RFR))
+        q = (may_be_quiet and r(k.L_LIVE) != 0.0 and not (r(k.L_FST + k.F_KNEXT) < t_echo) and not r(k.L_GE) >= 0.0
+             and not r(k.L_GE + 2) >= 0.0 and not (smooth_at and kink) and abs(r(k.L_XN)) <= bound
+             and abs(r(k.L_XN + 1)) <= bound)
+        turns = any(r(k.L_GS + 2 * g + 1) > 0.0 and r(k.L_GE + 2 * g + 1) < 0.0 for g in range(2))
+        q_all[lane], turn_all[lane] = float(q), float(q and turns)
+        stale[lane] = 1.0 if q and not turns else stale[lane]  # a turning lane's: after its graze test
+    return q_all, turn_all, stale
+
+
+@pytest.mark.parametrize("W", [1, 8])
+def test_the_emitted_quiet_test_is_the_tests_as_python_writes_them(W):
+    # kernel.lanes_quiet_flags emits lanes_quiet's tests as vector code: every lane's verdict must be the Python
+    # comparisons' (NaN included), over rows drawn so that each test passes and fails, for a lone lane and a block
+    from study import kernel as k
+
+    rng = np.random.default_rng(11 + W)
+    m, jr, h, bound = 4, 3, 1.5e-3, 1e3
+    n_quiet = 0
+    for trial in range(300):
+        F = rng.choice([-1.0, -0.5, 0.0, 0.5, 1.0, 2e3, -2e3, np.nan], size=k.N_LROWS * W,
+                       p=[0.3, 0.15, 0.05, 0.15, 0.1, 0.05, 0.05, 0.15])
+        R = F.reshape(-1, W)
+        R[k.L_GE] = rng.choice([-1.0, 0.0, 1.0, np.nan], size=W, p=[0.85, 0.05, 0.05, 0.05])  # mostly quiet
+        R[k.L_GE + 2] = rng.choice([-1.0, 0.0, 1.0, np.nan], size=W, p=[0.85, 0.05, 0.05, 0.05])
+        R[k.L_XN:k.L_XN + 2] = rng.choice([0.5, -0.5, 2e3, np.nan], size=(2, W), p=[0.45, 0.45, 0.05, 0.05])
+        R[k.L_LIVE] = rng.choice([1.0, 0.0, np.nan], size=W, p=[0.9, 0.05, 0.05])
+        R[k.L_FST + k.F_KNEXT] = rng.choice([np.inf, 0.001, 0.01, np.nan], size=W, p=[0.8, 0.08, 0.07, 0.05])
+        reg = rng.choice([0.25, 0.5, np.nan], size=(m + 3) * k.REG_COLS * W, p=[0.6, 0.3, 0.1])
+        for sig in range(2):  # left and right slopes mostly equal: smooth signals
+            same = rng.random(W) < 0.8
+            a, b = k.reg_at(jr, sig, k.RFL, W), k.reg_at(jr, sig, k.RFR, W)
+            reg[b:b + W] = np.where(same, reg[a:a + W], reg[b:b + W])
+        t_echo = (trial % 7 - m + 1) * h
+        smooth_at, may_be_quiet = trial % 3 != 0, trial % 11 != 0
+        F_before = F.copy()
+        k.lanes_quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, (0.0,) * W)
+        q, turn, stale = _quiet_flags_reference(F_before, reg, jr, t_echo, smooth_at, bound, may_be_quiet, W)
+        R = F.reshape(-1, W)
+        np.testing.assert_array_equal(R[k.L_Q], q)
+        np.testing.assert_array_equal(R[k.L_TURN], turn)
+        np.testing.assert_array_equal(R[k.L_STALE], stale, strict=True)
+        kept = [r for r in range(k.N_LROWS) if r not in (k.L_Q, k.L_TURN, k.L_STALE)]
+        np.testing.assert_array_equal(R[kept], F_before.reshape(-1, W)[kept])
+        n_quiet += int(q.sum())
+    assert 0.2 * 300 * W < n_quiet < 0.8 * 300 * W  # both verdicts, often
+
+
 @pytest.mark.parametrize("variant", ["pi", "parallel"])
 def test_a_slots_rows_are_its_maps_and_guards_in_the_lanes_layout(variant):
     # load_slot copies kernel.slot_rows' rows of the new slot into a lane at each switch: they must be the rows the
