@@ -60,6 +60,7 @@ is a ring of ``m + 2`` entries, so that memory does not grow with the horizon.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from typing import NamedTuple
@@ -1728,8 +1729,7 @@ def lanes_commit(F, lanes):
     for q in range(NX):  # in the emitted code's vectors (copy_lanes): its loads then come from the store buffer
         copy_lanes(F, (L_X + q) * W, F, (L_XN + q) * W, lanes)
     for q in range(4):
-        for l in range(W):
-            F[(L_GS + q) * W + l] = F[(L_GE + q) * W + l]
+        copy_lanes(F, (L_GS + q) * W, F, (L_GE + q) * W, lanes)
 
 
 @jit_step
@@ -1761,17 +1761,18 @@ def _quiet_flags(typingctx, F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, 
 
     def codegen(context, builder, sig, args):
         reg_base = context.make_array(sig.args[1])(context, builder, args[1]).data
+        busy = ir.Constant(ir.DoubleType(), 0.0)
         for off in range(0, W, VEC):
             c = _LaneCode(context, builder, sig.args[0], args[0], W, off)
-            _emit_quiet_flags(c, reg_base, *args[2:7])
-        return context.get_dummy_value()
+            busy = builder.fadd(busy, _emit_quiet_flags(c, reg_base, *args[2:7]))
+        return busy
 
-    return types.void(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes), codegen
+    return types.float64(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes), codegen
 
 
 def _emit_quiet_flags(c, reg_base, jr, t_echo, smooth_at, bound, may_be_quiet):
     """:func:`_quiet_flags` for the lanes of ``c``: each comparison is Python's, NaN included (``not (a < b)``
-    is ``uge``, ``a != b`` is ``une``)."""
+    is ``uge``, ``a != b`` is ``une``). Returns how many of its lanes are live and not quiet."""
     b = c.builder
     zero, one = c.splat(ir.Constant(ir.DoubleType(), 0.0)), c.splat(ir.Constant(ir.DoubleType(), 1.0))
 
@@ -1779,8 +1780,9 @@ def _emit_quiet_flags(c, reg_base, jr, t_echo, smooth_at, bound, may_be_quiet):
         return b.load(c._at(reg_base, _reg_index(b, jr, sig, col, c.W, c.off)), align=8)
 
     kink = b.or_(b.fcmp_unordered("!=", entry(0, RFL), entry(0, RFR)), b.fcmp_unordered("!=", entry(1, RFL), entry(1, RFR)))
+    live = b.fcmp_unordered("!=", c.load(L_LIVE), zero)
     tests = [
-        b.fcmp_unordered("!=", c.load(L_LIVE), zero),  # a live lane
+        live,
         b.fcmp_unordered(">=", c.load(L_FST + F_KNEXT), c.splat(t_echo)),  # no echo of a switch in its interval
         b.fcmp_unordered("<", c.load(L_GE), zero),  # both guards negative at the end
         b.fcmp_unordered("<", c.load(L_GE + 2), zero),
@@ -1797,6 +1799,8 @@ def _emit_quiet_flags(c, reg_base, jr, t_echo, smooth_at, bound, may_be_quiet):
     c.store(L_Q, b.select(q, one, zero))
     c.store(L_TURN, b.select(turn, one, zero))
     c.store(L_STALE, b.select(b.and_(q, b.not_(turn)), one, c.load(L_STALE)))
+    busy = b.select(b.and_(live, b.not_(q)), one, zero)
+    return busy if c.n == 1 else functools.reduce(b.fadd, [c.element(busy, i) for i in range(c.n)])
 
 
 @jit_step
@@ -1805,13 +1809,15 @@ def lanes_quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes)
     delayed interval (its next kink not before ``t_echo``), both guards negative, smooth delayed signals at
     the new grid point where ``smooth_at`` (their left and right slopes equal in register entry ``jr``), a
     bounded state; L_TURN where such a lane's guard slope turns from rising to falling (its graze is tested
-    apart, :func:`lanes_quiet`), L_STALE set where L_Q and not L_TURN (the emitted :func:`_quiet_flags`)."""
-    _quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes)
+    apart, :func:`lanes_quiet`), L_STALE set where L_Q and not L_TURN (the emitted :func:`_quiet_flags`).
+    Returns how many lanes are live and not quiet."""
+    return _quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes)
 
 
 @jit_step
 def lanes_quiet(F, reg, jr, jn, k, m, h, bound, may_be_quiet, lanes):
-    """Which lanes' steps stay quiet (row L_Q: 1.0 or 0.0; row L_STALE set for them): a live lane with no echo
+    """Which lanes' steps stay quiet (row L_Q: 1.0 or 0.0; row L_STALE set for them; returns how many live lanes
+    are not quiet): a live lane with no echo
     of a past switch in its delayed interval, both guards negative with no graze, smooth delayed signals at
     the new grid point (their left and right slopes equal in register entry ``jr``), a bounded state.
 
@@ -1819,13 +1825,15 @@ def lanes_quiet(F, reg, jr, jn, k, m, h, bound, may_be_quiet, lanes):
     (:func:`graze`) only for a lane where a guard's slope turns from rising to falling in the step (row L_TURN).
     """
     W = len(lanes)
-    lanes_quiet_flags(F, reg, jr, (k - m + 1) * h, jn > 0, bound, may_be_quiet, lanes)
+    busy = lanes_quiet_flags(F, reg, jr, (k - m + 1) * h, jn > 0, bound, may_be_quiet, lanes)
     for l in range(W):
         if F[L_TURN * W + l] != 0.0:
             if _lane_grazes(F, W, l, h):
                 F[L_Q * W + l] = 0.0
+                busy += 1.0
             else:
                 F[L_STALE * W + l] = 1.0
+    return busy
 
 
 @jit_step
@@ -2112,8 +2120,8 @@ def run_block(M, S, Rw, i0, n_live, B, acc, flags, nsw, rec, lanes):
         # the delayed signals jump (t = Td) at the new grid point, or the load steps: a full step for all
         may_be_quiet = k < k_end and k + 1 != k_load and jn != 0
         t1 = (k + 1) * h
-        lanes_quiet(F, reg, jr, jn, k, m, h, bound, may_be_quiet, lanes)
-        for l in range(W):
+        busy = lanes_quiet(F, reg, jr, jn, k, m, h, bound, may_be_quiet, lanes)
+        for l in range(W if W == 1 or busy > 0.0 else 0):  # a block whose lanes all stay quiet: nothing lane by lane
             if F[L_Q * W + l] != 0.0:
                 if W == 1:
                     npend = pend_piece(F, B.pend, npend, t1)

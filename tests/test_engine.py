@@ -230,11 +230,12 @@ def test_the_emitted_quiet_step_computes_the_map_guards_and_register_entries(W, 
 
 
 def _quiet_flags_reference(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, W):
-    """Rows L_Q, L_TURN, L_STALE of every lane by lanes_quiet's tests as Python writes them (NaN included)."""
+    """Rows L_Q, L_TURN, L_STALE of every lane by lanes_quiet's tests as Python writes them (NaN included), and
+    the count of live lanes that are not quiet."""
     from study import kernel as k
 
     R = F.reshape(-1, W)
-    q_all, turn_all, stale = np.zeros(W), np.zeros(W), R[k.L_STALE].copy()
+    q_all, turn_all, stale, busy = np.zeros(W), np.zeros(W), R[k.L_STALE].copy(), 0
     for lane in range(W):
         def r(row, lane=lane):
             return float(R[row, lane])
@@ -249,7 +250,8 @@ def _quiet_flags_reference(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, W
         turns = any(r(k.L_GS + 2 * g + 1) > 0.0 and r(k.L_GE + 2 * g + 1) < 0.0 for g in range(2))
         q_all[lane], turn_all[lane] = float(q), float(q and turns)
         stale[lane] = 1.0 if q and not turns else stale[lane]  # a turning lane's: after its graze test
-    return q_all, turn_all, stale
+        busy += r(k.L_LIVE) != 0.0 and not q
+    return q_all, turn_all, stale, busy
 
 
 @pytest.mark.parametrize("W", [1, 8])
@@ -278,8 +280,9 @@ def test_the_emitted_quiet_test_is_the_tests_as_python_writes_them(W):
         t_echo = (trial % 7 - m + 1) * h
         smooth_at, may_be_quiet = trial % 3 != 0, trial % 11 != 0
         F_before = F.copy()
-        k.lanes_quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, (0.0,) * W)
-        q, turn, stale = _quiet_flags_reference(F_before, reg, jr, t_echo, smooth_at, bound, may_be_quiet, W)
+        busy = k.lanes_quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, (0.0,) * W)
+        q, turn, stale, busy_ref = _quiet_flags_reference(F_before, reg, jr, t_echo, smooth_at, bound, may_be_quiet, W)
+        assert busy == busy_ref
         R = F.reshape(-1, W)
         np.testing.assert_array_equal(R[k.L_Q], q)
         np.testing.assert_array_equal(R[k.L_TURN], turn)
