@@ -250,7 +250,7 @@ def _mode_matrices(backlash_model: str, variant: str, p: tuple) -> dict[int, Mod
     return out
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=256)
 def _ctrl_map(backlash_model: str, variant: str, n: int):
     """The controller rows of n gain sets, ``p`` shared (not repeated n times)."""
     return _matrix_functions(backlash_model, variant)[1].map(n, [True, False], [False] * 4, {})
@@ -266,8 +266,8 @@ def _rows_buffer(backlash_model: str, variant: str, n: int):
         cache = _buffers.by_key = {}
     key = (backlash_model, variant, n)
     if key not in cache:
-        if len(cache) > 16:  # populations of many sizes: keep a few
-            cache.clear()
+        if len(cache) > 128:  # a GA's populations come in some 20 sizes, each for the kernel and the pole test:
+            cache.clear()  # 16 entries were thrashed, a new buffer in most calls (about 30 us each)
         p, gains = np.zeros(len(PARAM_NAMES)), np.zeros((n, 4))
         out = (np.zeros((n, N_STATES)), np.zeros(n), np.zeros((n, N_STATES)), np.zeros(n))
         buf, evaluate = _ctrl_map(backlash_model, variant, n).buffer()
