@@ -369,7 +369,7 @@ _blocks = threading.local()  # one kernel.Block per thread: the kernel runs with
 def _block(S, M) -> kernel.Block:
     """This thread's work arrays for the kernel, allocated on first use for these sizes (the kernel resets every
     lane it runs), since allocating them took about a sixth of a single simulation's Python time."""
-    key = (S.m, S.cap, int(M.K.max()))
+    key = (S.m, S.cap, max(M.K.tolist()))  # numpy's max of a few degrees took 3 us a call
     cache = getattr(_blocks, "by_size", None)
     if cache is None:
         cache = _blocks.by_size = {}
