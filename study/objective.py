@@ -33,6 +33,7 @@ RECORD = ("itae", "iae", "ise", "itse", "overshoot_pct", "rise_time_s", "settlin
           "steady_state_error", "peak_time_s", "stable", "settled", "n_switches")
 # what is recorded for a genome that the pole check rejects (not simulated)
 UNSTABLE_RECORD = {**{k: float("nan") for k in RECORD}, "stable": False, "settled": False, "n_switches": 0}
+_UNSTABLE_VALUES = tuple(UNSTABLE_RECORD[k] for k in RECORD)
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,8 @@ class CachedObjective:
 
     ``n_simulations`` counts the distinct gain sets evaluated (the budget's
     unit), ``n_rejected_unstable`` those of them settled by the pole check.
+    ``cache`` maps a genome's bytes to its J and its :data:`RECORD` values (a
+    tuple: :meth:`metrics` makes the dict, so a generation builds none).
     """
 
     model: Model
@@ -94,8 +97,9 @@ class CachedObjective:
         return cls(model, Scenario.from_model(model, **scenario))
 
     def __call__(self, G: np.ndarray) -> np.ndarray:
-        G = np.atleast_2d(np.asarray(G, dtype=float))
-        keys = [g.tobytes() for g in G]
+        G = np.ascontiguousarray(np.atleast_2d(np.asarray(G, dtype=float)))
+        blob, row = G.tobytes(), G.shape[1] * G.itemsize
+        keys = [blob[i * row:(i + 1) * row] for i in range(G.shape[0])]  # each row's tobytes(), from one call
         todo, seen = [], set()
         for i, k in enumerate(keys):
             if k not in self.cache and k not in seen:
@@ -104,16 +108,16 @@ class CachedObjective:
         if todo:
             idx = np.array(todo)
             lin_ok = linear_stable(self.model, self.scenario.variant, G[idx])
-            for i in idx[~lin_ok]:
-                self.cache[keys[i]] = (float(self.objective.penalty_unstable), dict(UNSTABLE_RECORD))
+            for i in idx[~lin_ok].tolist():
+                self.cache[keys[i]] = (float(self.objective.penalty_unstable), _UNSTABLE_VALUES)
             sim = idx[lin_ok]
             if sim.size:
                 cols = evaluate_columns(self.model, self.scenario, G[sim], engine=self.engine,
                                         stable_lin=np.ones(sim.size, bool))  # the pole check above passed them
                 J = self.objective(cols)
                 values = [cols[k].tolist() if isinstance(cols[k], np.ndarray) else cols[k] for k in RECORD]
-                for i, j, vals in zip(sim, J, zip(*values)):
-                    self.cache[keys[i]] = (float(j), dict(zip(RECORD, vals)))
+                for i, j, vals in zip(sim.tolist(), J.tolist(), zip(*values)):
+                    self.cache[keys[i]] = (j, vals)
                 self.n_chattering += int(np.sum(cols["chattering"]))
             self.n_simulations += len(todo)
             self.n_rejected_unstable += int((~lin_ok).sum())
@@ -121,4 +125,4 @@ class CachedObjective:
 
     def metrics(self, g: np.ndarray) -> dict:
         """The recorded metrics of an evaluated genome."""
-        return dict(self.cache[np.asarray(g, dtype=float).tobytes()][1])
+        return dict(zip(RECORD, self.cache[np.asarray(g, dtype=float).tobytes()][1]))
