@@ -8,7 +8,7 @@ export NUMBA_CACHE_DIR := $(CURDIR)/.cache/numba
 export MPLBACKEND := Agg
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test test-fast lint bench lock clean report clean-report
+.PHONY: help setup test test-fast lint bench profile lock clean report clean-report
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_.-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/^([^:]+):.*## (.*)/  \1\t\2/' | expand -t 18
@@ -69,6 +69,10 @@ bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one 
 	$(PY) bench/bench_step.py
 	$(PY) bench/bench_analyses.py
 	$(PY) bench/bench_compile.py
+
+PROFILE ?= pop40
+profile: $(STAMP) ## where the exact engine's time goes, sampled by perf (Linux; PROFILE=pop40|ga|one; about 2 min)
+	$(PY) bench/profile_kernel.py --workload $(PROFILE)
 
 # ---------------------------------------------------------------------------------------------------------------
 # The report: model file and code -> campaigns -> tables -> figures -> report.md / report.html.

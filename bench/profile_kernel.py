@@ -1,0 +1,188 @@
+"""Where the exact engine's time goes, sampled by ``perf`` (``make profile``; Linux with ``perf`` installed).
+
+``perf record -e cpu-clock`` samples a process that loops over a workload; the
+kernel's compiled code lives in anonymous memory, so this script compiles the
+kernel in that process (a fresh numba cache in a temporary folder: a cached
+library keeps no symbols), writes perf's symbol map of its functions
+(``/tmp/perf-<pid>.map``) and reads the samples back by function. The groups
+are the README's ("Where a population's time goes, sampled"):
+
+- the block's step (``run_block``: the quiet map, the quiet test and its graze
+  test, the metric pieces, the commit);
+- full steps (``full_step``, ``lane_full_step``);
+- the switch search (``_first_crossing``, ``_poly_fd``);
+- metric pieces split (``lane_split`` and the accumulator's functions);
+- outside the kernel (the interpreter, numpy, CasADi, the C library).
+
+Workloads: ``pop40`` (40 gain sets within +-30 % of Table 3, ``pi``, physical
+backlash, ``run_many``), ``ga`` (Table-2 GA runs, seeds 0 and 1), ``one``
+(Table 3's gains, ``run_many``). The compile takes 1.5-2 minutes.
+
+Example::
+
+    .venv/bin/python bench/profile_kernel.py --workload pop40 --seconds 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+
+GROUPS = {
+    "the block's step": ("run_block", "_lane_grazes"),
+    "full steps": ("full_step", "lane_full_step"),
+    "switch search": ("_first_crossing", "_poly_fd", "_poly_root", "_poly_at"),
+    "metric pieces split": ("lane_split", "accumulator"),
+}
+WORKLOADS = ("pop40", "ga", "one")
+
+
+def _short(name: str) -> str:
+    """A mangled numba name as ``module.function`` (``_ZN5study6kernel9run_blockB3v18...`` -> ``kernel.run_block``;
+    its Python wrapper and its C entry point fold into it)."""
+    s = name[len("cfunc."):] if name.startswith("cfunc.") else name
+    if not s.startswith("_ZN"):
+        return name
+    i, parts = 3, []
+    while i < len(s) and s[i].isdigit():  # <length><name> until numba's own suffix
+        j = i
+        while s[j].isdigit():
+            j += 1
+        parts.append(s[j:j + int(s[i:j])])
+        i = j + int(s[i:j])
+    parts = [p for p in parts if p not in ("cpython", "study")]
+    return ".".join(parts) or name
+
+
+def _functions(library) -> dict:
+    """Address -> (size, name) of every function of a compiled library and the libraries it links."""
+    out, seen = {}, set()
+
+    def walk(lib):
+        if id(lib) in seen:
+            return
+        seen.add(id(lib))
+        try:
+            obj = lib._get_compiled_object()
+        except ValueError:  # a library numba keeps no object code of (its runtime's)
+            obj = None
+        with tempfile.NamedTemporaryFile(suffix=".o") as f:
+            f.write(obj or b"")
+            f.flush()
+            nm = subprocess.run(["nm", "-S", "--defined-only", f.name], capture_output=True, text=True).stdout
+        for line in nm.splitlines():
+            fields = line.split()
+            if len(fields) == 4 and fields[2] in "tT":
+                address = lib.get_pointer_to_function(fields[3])
+                if address:
+                    out[address] = (int(fields[1], 16), fields[3])
+        for sub in getattr(lib, "_linking_libraries", ()):
+            walk(sub)
+
+    walk(library)
+    return out
+
+
+def _workload(name: str):
+    """A callable running one pass of the workload (the kernel compiled on its first call)."""
+    import numpy as np
+
+    import study
+    from study import engine
+    from study.ga import GASettings, run_ga
+    from study.objective import CachedObjective
+
+    model = study.load_model()
+    g = np.array(model.published_gains)
+    if name == "ga":
+        settings = GASettings.from_model(model)
+        scenario = study.Scenario.from_model(model, variant="pi")
+        seeds = iter(range(10**9))
+        return lambda: run_ga(CachedObjective(model, scenario), settings, next(seeds) % 2)
+    scenario = study.Scenario.from_model(model, variant="pi", backlash_model="physical")
+    G = g[None, :] if name == "one" else g * np.random.default_rng(2024).uniform(0.7, 1.3, (40, 4))
+    return lambda: engine.ExactEngine.run_many(model, scenario, G)
+
+
+def _group(symbol: str, dso: str) -> str:
+    if "[JIT]" not in dso and not symbol.startswith("_ZN"):
+        return "outside the kernel"
+    short = _short(symbol)
+    for group, names in GROUPS.items():
+        if any(short.endswith("." + n) or short.startswith(n + ".") for n in names):
+            return group
+    return "other kernel code"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workload", choices=WORKLOADS, default="pop40")
+    parser.add_argument("--seconds", type=float, default=20.0, help="sampling time (default 20)")
+    args = parser.parse_args(argv)
+    if sys.platform != "linux" or shutil.which("perf") is None or shutil.which("nm") is None:
+        print("profile_kernel: needs Linux with perf and nm on the PATH", file=sys.stderr)
+        return 2
+    cache = tempfile.mkdtemp(prefix="profile-numba-")
+    os.environ["NUMBA_CACHE_DIR"] = cache  # a fresh cache: the kernel is compiled here, with its symbols
+    map_path = f"/tmp/perf-{os.getpid()}.map"
+    try:
+        return _profile(args, cache, map_path)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+        if os.path.exists(map_path):
+            os.remove(map_path)
+
+
+def _profile(args, cache: str, map_path: str) -> int:
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from study import engine, kernel
+
+    engine._kernel_loaded = True  # compile in this process, not in a child
+    run = _workload(args.workload)
+    print(f"compiling the kernel in this process ({args.workload}) ...", file=sys.stderr)
+    run()
+    library = next(iter(kernel.run_population.overloads.values())).library
+    functions = _functions(library)
+    with open(map_path, "w") as f:
+        for address, (size, name) in sorted(functions.items()):
+            f.write(f"{address:x} {size:x} {name}\n")
+    data = os.path.join(cache, "perf.data")
+    perf = subprocess.Popen(["perf", "record", "-q", "-e", "cpu-clock", "-F", "4000", "-p", str(os.getpid()),
+                             "-o", data], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t_end = time.perf_counter() + args.seconds
+    n = 0
+    try:
+        while time.perf_counter() < t_end:
+            run()
+            n += 1
+    finally:
+        perf.send_signal(2)
+        perf.wait(timeout=60)
+    report = subprocess.run(["perf", "report", "-i", data, "--sort", "dso,sym", "--stdio", "-q"],
+                            capture_output=True, text=True).stdout
+    shares, by_symbol = Counter(), Counter()
+    for line in report.splitlines():
+        m = re.match(r"\s*([\d.]+)%\s+(.+?)\s+\[[.k]\]\s+(\S+)", line)
+        if m:
+            share, dso, symbol = float(m.group(1)), m.group(2), m.group(3)
+            shares[_group(symbol, dso)] += share
+            by_symbol[_short(symbol)] += share
+    print(f"\n{args.workload}: {n} passes in {args.seconds:g} s, shares of all samples\n")
+    print("| group | share |\n|---|---|")
+    for group in (*GROUPS, "other kernel code", "outside the kernel"):
+        print(f"| {group} | {shares[group]:.1f} % |")
+    print("\n| function | share |\n|---|---|")
+    for symbol, share in by_symbol.most_common(12):
+        print(f"| `{symbol}` | {share:.1f} % |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
