@@ -26,6 +26,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import re
 import shutil
@@ -72,11 +73,13 @@ def _functions(library) -> dict:
         try:
             obj = lib._get_compiled_object()
         except ValueError:  # a library numba keeps no object code of (its runtime's)
-            obj = None
-        with tempfile.NamedTemporaryFile(suffix=".o") as f:
-            f.write(obj or b"")
-            f.flush()
-            nm = subprocess.run(["nm", "-S", "--defined-only", f.name], capture_output=True, text=True).stdout
+            obj = b""
+        nm = ""
+        if obj:
+            with tempfile.NamedTemporaryFile(suffix=".o") as f:
+                f.write(obj)
+                f.flush()
+                nm = subprocess.run(["nm", "-S", "--defined-only", f.name], capture_output=True, text=True).stdout
         for line in nm.splitlines():
             fields = line.split()
             if len(fields) == 4 and fields[2] in "tT":
@@ -104,7 +107,7 @@ def _workload(name: str):
     if name == "ga":
         settings = GASettings.from_model(model)
         scenario = study.Scenario.from_model(model, variant="pi")
-        seeds = iter(range(10**9))
+        seeds = itertools.count()
         return lambda: run_ga(CachedObjective(model, scenario), settings, next(seeds) % 2)
     scenario = study.Scenario.from_model(model, variant="pi", backlash_model="physical")
     G = g[None, :] if name == "one" else g * np.random.default_rng(2024).uniform(0.7, 1.3, (40, 4))
@@ -144,9 +147,9 @@ def _profile(args, cache: str, map_path: str) -> int:
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     from study import engine, kernel
 
-    engine._kernel_loaded = True  # compile in this process, not in a child
-    run = _workload(args.workload)
     print(f"compiling the kernel in this process ({args.workload}) ...", file=sys.stderr)
+    engine.compile_kernel()  # in this process, not in a child: its code and symbols are then at hand
+    run = _workload(args.workload)
     run()
     library = next(iter(kernel.run_population.overloads.values())).library
     functions = _functions(library)

@@ -1523,6 +1523,10 @@ class _LaneCode:
     def load(self, r):
         return self.builder.load(self._ptrs(r)[0], align=8)
 
+    def load_at(self, base, index):
+        """The lanes' values at ``base[index]`` (another array than F, a run-time index)."""
+        return self.builder.load(self._at(base, index), align=8)
+
     def store(self, r, v):
         for p in self._ptrs(r):
             self.builder.store(v, p, align=8)
@@ -1569,16 +1573,12 @@ def _register_places(context, builder, reg_type, reg, ja, jb, w, W, off):
     the delayed interval's data, right limits at entry ``ja`` and left limits at ``jb``; the new grid point's
     entry ``w``, whose left and right limits are the same (a quiet step has no switch)."""
     base = context.make_array(reg_type)(context, builder, reg).data
-
-    def at(j, sig, col):
-        return _reg_index(builder, j, sig, col, W, off)
-
     places = {}
     for sig in range(2):
         for q, (j, col) in enumerate([(ja, RV), (ja, RFR), (ja, RSR), (jb, RV), (jb, RFL), (jb, RSL)]):
-            places[L_D + NC * sig + q] = [(base, at(j, sig, col))]
+            places[L_D + NC * sig + q] = [(base, _reg_index(builder, j, sig, col, W, off))]
         for q, cols in enumerate([(RV,), (RFL, RFR), (RSL, RSR)]):
-            places[L_REG + 3 * sig + q] = [(base, at(w, sig, col)) for col in cols]
+            places[L_REG + 3 * sig + q] = [(base, _reg_index(builder, w, sig, col, W, off)) for col in cols]
     return places
 
 
@@ -1777,7 +1777,7 @@ def _emit_quiet_flags(c, reg_base, jr, t_echo, smooth_at, bound, may_be_quiet):
     zero, one = c.splat(ir.Constant(ir.DoubleType(), 0.0)), c.splat(ir.Constant(ir.DoubleType(), 1.0))
 
     def entry(sig, col):  # the new grid point's register entry (jr), lanes of c
-        return b.load(c._at(reg_base, _reg_index(b, jr, sig, col, c.W, c.off)), align=8)
+        return c.load_at(reg_base, _reg_index(b, jr, sig, col, c.W, c.off))
 
     kink = b.or_(b.fcmp_unordered("!=", entry(0, RFL), entry(0, RFR)), b.fcmp_unordered("!=", entry(1, RFL), entry(1, RFR)))
     live = b.fcmp_unordered("!=", c.load(L_LIVE), zero)
@@ -1816,14 +1816,9 @@ def lanes_quiet_flags(F, reg, jr, t_echo, smooth_at, bound, may_be_quiet, lanes)
 
 @jit_step
 def lanes_quiet(F, reg, jr, jn, k, m, h, bound, may_be_quiet, lanes):
-    """Which lanes' steps stay quiet (row L_Q: 1.0 or 0.0; row L_STALE set for them; returns how many live lanes
-    are not quiet): a live lane with no echo
-    of a past switch in its delayed interval, both guards negative with no graze, smooth delayed signals at
-    the new grid point (their left and right slopes equal in register entry ``jr``), a bounded state.
-
-    The tests without branches run as SIMD vectors first (:func:`lanes_quiet_flags`); the graze test
-    (:func:`graze`) only for a lane where a guard's slope turns from rising to falling in the step (row L_TURN).
-    """
+    """Which lanes' steps stay quiet (row L_Q: 1.0 or 0.0; row L_STALE set for them); returns how many live lanes
+    are not quiet. The tests of :func:`lanes_quiet_flags` as SIMD vectors, then the graze test (:func:`graze`)
+    for a lane whose guard's slope turns from rising to falling in the step (row L_TURN) alone."""
     W = len(lanes)
     busy = lanes_quiet_flags(F, reg, jr, (k - m + 1) * h, jn > 0, bound, may_be_quiet, lanes)
     for l in range(W):
