@@ -107,14 +107,16 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
     Assembled directly, so that one batched ``eigvals`` call serves a GA
     population; a test checks their eigenvalues against python-control's poles.
     """
-    Ca, Cb = _gain_rows(plant, variant, gains)
-    return _assemble(_loop_parts(plant, variant, pade_order), Ca, Cb)
+    parts = _loop_parts(plant, variant, pade_order)
+    Ca, Cb = _gain_rows(parts, variant, gains)
+    return _assemble(parts, Ca, Cb)
 
 
-def _gain_rows(plant, variant: str, gains):
-    """The rows of ``a`` and ``b`` of gain sets ``gains`` on every state (:func:`study.plant.controller_rows`)."""
+def _gain_rows(parts: _LoopParts, variant: str, gains):
+    """The rows of ``a`` and ``b`` of gain sets ``gains`` on every state (:func:`study.plant.controller_rows`), for
+    the plant of the loop's ``parts``."""
     G = np.atleast_2d(np.asarray(gains, dtype=float))
-    Ca, _Da, Cb, _Db = controller_rows("none", variant, _loop_parts(plant, variant, PADE_ORDER).p, G)
+    Ca, _Da, Cb, _Db = controller_rows("none", variant, parts.p, G)
     return Ca, Cb
 
 
@@ -209,8 +211,8 @@ def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
 def _loop_stack(plant, variant: str, gains, pade_order: int):
     """The loop matrices of gain sets ``gains``, their plant's parts, and whether no gain set drives the delay
     of ``b`` (then the matrices leave that block out: its poles are the Pade approximant's alone)."""
-    Ca, Cb = _gain_rows(plant, variant, gains)
     parts = _loop_parts(plant, variant, pade_order)
+    Ca, Cb = _gain_rows(parts, variant, gains)
     undriven = _b_undriven(Cb, KEEP)
     return _assemble(parts, Ca, None if undriven else Cb), parts, undriven
 
@@ -234,8 +236,8 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     (:mod:`study.routh`); the eigenvalues settle the gain sets within that margin of the boundary.
     As in :func:`max_real_poles`, ``pi``'s undriven delay block is tested apart: its poles are Pade's.
     """
-    Ca, Cb = _gain_rows(plant, variant, gains)
     parts = _loop_parts(plant, variant, pade_order)
+    Ca, Cb = _gain_rows(parts, variant, gains)
     A, verdict, stable, decided, undriven = _assemble_verdicts(parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Cb,
                                                                parts.scale, parts.scale_a, routh.SIGMA_REL)
     if not decided:  # a verdict UNDECIDED: within the margin of the boundary
