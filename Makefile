@@ -71,8 +71,9 @@ bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one 
 	$(PY) bench/bench_compile.py
 
 PROFILE ?= pop40
-profile: $(STAMP) ## where the exact engine's time goes, sampled by perf (Linux; PROFILE=pop40|ga|one; about 2 min)
-	$(PY) bench/profile_kernel.py --workload $(PROFILE)
+ANNOTATE ?= 0
+profile: $(STAMP) ## where the exact engine's time goes, sampled by perf (Linux; PROFILE=pop40|pop40-none|ga|one, ANNOTATE=N: the hottest instructions of N functions; about 2 min)
+	$(PY) bench/profile_kernel.py --workload $(PROFILE) --annotate $(ANNOTATE)
 
 # ---------------------------------------------------------------------------------------------------------------
 # The report: model file and code -> campaigns -> tables -> figures -> report.md / report.html.

@@ -15,12 +15,19 @@ are the README's ("Where a population's time goes, sampled"):
 - outside the kernel (the interpreter, numpy, CasADi, the C library).
 
 Workloads: ``pop40`` (40 gain sets within +-30 % of Table 3, ``pi``, physical
-backlash, ``run_many``), ``ga`` (Table-2 GA runs, seeds 0 and 1), ``one``
+backlash, ``run_many``), ``pop40-none`` (the same without backlash: quiet block
+steps and metric pieces), ``ga`` (Table-2 GA runs, seeds 0 and 1), ``one``
 (Table 3's gains, ``run_many``). The compile takes 1.5-2 minutes.
+
+``--annotate N`` also prints, for the N functions with the most samples, their
+hottest windows of instructions with the samples of each (the code read from
+the process's memory and disassembled by ``objdump``): where inside a compiled
+function the time goes. A sample falls on the instruction that waits, often
+the one after a slow one (a division, a load).
 
 Example::
 
-    .venv/bin/python bench/profile_kernel.py --workload pop40 --seconds 20
+    .venv/bin/python bench/profile_kernel.py --workload pop40 --seconds 20 --annotate 3
 """
 
 from __future__ import annotations
@@ -42,7 +49,8 @@ GROUPS = {
     "switch search": ("_first_crossing", "_poly_fd", "_poly_root", "_poly_at"),
     "metric pieces split": ("lane_split", "accumulator"),
 }
-WORKLOADS = ("pop40", "ga", "one")
+WORKLOADS = ("pop40", "pop40-none", "ga", "one")
+WINDOW = 24  # instructions in an annotated window
 
 
 def _short(name: str) -> str:
@@ -109,7 +117,8 @@ def _workload(name: str):
         scenario = study.Scenario.from_model(model, variant="pi")
         seeds = itertools.count()
         return lambda: run_ga(CachedObjective(model, scenario), settings, next(seeds) % 2)
-    scenario = study.Scenario.from_model(model, variant="pi", backlash_model="physical")
+    scenario = study.Scenario.from_model(model, variant="pi",
+                                         backlash_model="none" if name == "pop40-none" else "physical")
     G = g[None, :] if name == "one" else g * np.random.default_rng(2024).uniform(0.7, 1.3, (40, 4))
     return lambda: engine.ExactEngine.run_many(model, scenario, G)
 
@@ -128,9 +137,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workload", choices=WORKLOADS, default="pop40")
     parser.add_argument("--seconds", type=float, default=20.0, help="sampling time (default 20)")
+    parser.add_argument("--annotate", type=int, default=0, metavar="N",
+                        help="the hottest instructions of the N functions with the most samples (needs objdump)")
     args = parser.parse_args(argv)
     if sys.platform != "linux" or shutil.which("perf") is None or shutil.which("nm") is None:
         print("profile_kernel: needs Linux with perf and nm on the PATH", file=sys.stderr)
+        return 2
+    if args.annotate and shutil.which("objdump") is None:
+        print("profile_kernel: --annotate needs objdump (binutils) on the PATH", file=sys.stderr)
         return 2
     cache = tempfile.mkdtemp(prefix="profile-numba-")
     os.environ["NUMBA_CACHE_DIR"] = cache  # a fresh cache: the kernel is compiled here, with its symbols
@@ -184,7 +198,49 @@ def _profile(args, cache: str, map_path: str) -> int:
     print("\n| function | share |\n|---|---|")
     for symbol, share in by_symbol.most_common(12):
         print(f"| `{symbol}` | {share:.1f} % |")
+    if args.annotate:
+        _annotate(data, functions, args.annotate)
     return 0
+
+
+def _annotate(data: str, functions: dict, n_functions: int) -> None:
+    """The hottest windows of instructions of the ``n_functions`` compiled functions with the most samples."""
+    import bisect
+    import ctypes
+
+    ips = subprocess.run(["perf", "script", "-i", data, "-F", "ip"], capture_output=True, text=True).stdout.split()
+    spans = sorted((address, address + size, name) for address, (size, name) in functions.items())
+    starts = [a for a, _, _ in spans]
+    per_function, per_ip = Counter(), Counter()
+    for ip in (int(x, 16) for x in ips):
+        i = bisect.bisect_right(starts, ip) - 1
+        if i >= 0 and ip < spans[i][1]:
+            per_function[i] += 1
+            per_ip[ip] += 1
+    for i, count in per_function.most_common(n_functions):
+        start, end, name = spans[i]
+        code = _disassemble(ctypes.string_at(start, end - start), start)
+        counts = [per_ip[a] for a, _ in code]
+        print(f"\n`{_short(name)}` at {start:#x} ({end - start} bytes): {100 * count / len(ips):.1f} % of all samples")
+        windows = []  # the three hottest windows that do not overlap
+        for j in sorted(range(0, max(1, len(code) - WINDOW + 1), WINDOW // 4), key=lambda j: -sum(counts[j:j + WINDOW])):
+            if len(windows) < 3 and all(abs(j - k) >= WINDOW for k in windows):
+                windows.append(j)
+        for j in sorted(windows):
+            print(f"\n  instructions {j}-{j + WINDOW - 1}: {100 * sum(counts[j:j + WINDOW]) / count:.1f} % of the function's samples")
+            for (address, text), c in zip(code[j:j + WINDOW], counts[j:j + WINDOW]):
+                print(f"  {c:7d}  {address:x}  {text}")
+
+
+def _disassemble(code: bytes, address: int) -> list:
+    """(address, instruction) of x86-64 machine code loaded at ``address``, by objdump."""
+    with tempfile.NamedTemporaryFile(suffix=".bin") as f:
+        f.write(code)
+        f.flush()
+        out = subprocess.run(["objdump", "-D", "-b", "binary", "-mi386:x86-64", f"--adjust-vma={address}",
+                              "--no-show-raw-insn", f.name], capture_output=True, text=True).stdout
+    lines = (re.match(r"\s*([0-9a-f]+):\s*(.+)", line) for line in out.splitlines())
+    return [(int(m.group(1), 16), m.group(2).strip()) for m in lines if m]
 
 
 if __name__ == "__main__":
