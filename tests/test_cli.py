@@ -3,6 +3,7 @@
 import errno
 import json
 import os
+import shutil
 import subprocess
 import sys
 import warnings
@@ -341,6 +342,42 @@ def test_an_unwritable_folder_is_named_and_nothing_is_damaged(argv, unwritable, 
     assert len(lines) == 1 and str(unwritable) in lines[0] and "not writable" in lines[0]
     assert sorted(p.name for p in unwritable.iterdir()) == ["r.csv"]
     assert (unwritable / "r.csv").read_text() == "precious"
+
+
+def _not_root() -> list:
+    """The command prefix that runs a command as a user who is not root: nothing for one, and for root user
+    65534 with only the capability to read and search every folder (``setpriv``; this machine's Python lives
+    under /root), so that writes are checked as for any user."""
+    if os.geteuid() != 0:
+        return []
+    if shutil.which("setpriv") is None:
+        pytest.skip("root, and setpriv is not available here")
+    return ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "--inh-caps=+dac_read_search",
+            "--ambient-caps=+dac_read_search", "--"]
+
+
+@pytest.mark.parametrize("argv", [
+    ["simulate", "--csv", "{d}/r.csv"],
+    ["tune", "--history", "{d}/r.csv"],
+    ["campaign", "--seeds", "0", "--out", "{d}/c"],
+])
+def test_a_user_who_is_not_root_gets_the_same_error_for_a_read_only_folder(argv, tmp_path):
+    # the fixture above makes root's folder immutable; a user's is read-only (mode 555), which root would ignore
+    d = tmp_path / "locked"
+    d.mkdir()
+    (d / "r.csv").write_text("precious")
+    d.chmod(0o555)
+    cache = tmp_path / "numba"  # the package's compiled-code folders, created at import: writable by that user
+    cache.mkdir(mode=0o777)
+    cache.chmod(0o777)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), HOME=str(tmp_path))
+    out = subprocess.run([*_not_root(), sys.executable, "-m", "study.cli", *[a.format(d=d) for a in argv]],
+                         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    d.chmod(0o755)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and len(lines) == 1, out.stderr
+    assert str(d) in lines[0] and "not writable (Permission denied)" in lines[0]
+    assert sorted(p.name for p in d.iterdir()) == ["r.csv"] and (d / "r.csv").read_text() == "precious"
 
 
 # ------------------------------------------------------------------------------------------ other outputs
