@@ -173,6 +173,10 @@ def main(argv=None) -> int:
     kept = [i for i, ref in enumerate(refs) if ref["itae"] is not None]  # a gain set that diverges has no integrals
     n_drawn = len(gain_sets) - 1
     gain_sets, refs = [gain_sets[i] for i in kept], [refs[i] for i in kept]
+    if not gain_sets:
+        print(f"{args.variant}: every gain set diverges without backlash (Table 3's and {n_drawn} drawn within "
+              "+-30 %): nothing to measure")
+        return 0
     divisors = (6, 4, 3, 2, 1)
     print(f"loop without backlash, {args.variant}, {horizon:g} s, {len(gain_sets)} gain sets (Table 3's and those "
           f"of {n_drawn} drawn within +-30 % that do not diverge, seed {args.seed}): the worst relative error of ITAE, "
