@@ -44,24 +44,12 @@ sys.path.insert(0, str(ROOT / "tests"))
 from oracle import simulate_oracle  # noqa: E402
 
 import study  # noqa: E402
+from study.discretise import hermite_matrix  # noqa: E402
 from study.plant import controller_rows, mode_matrices, param_vector  # noqa: E402
 
 GL_X, GL_W = np.polynomial.legendre.leggauss(8)
 GL_S = 0.5 + 0.5 * GL_X  # nodes on [0, 1]
 INTEGRALS = ("itae", "iae", "ise", "itse")
-
-
-def hermite_matrix(n: int) -> np.ndarray:
-    """``H`` with ``p(s) = sum_q (H d)_q s^q`` the Hermite polynomial of degree ``2 n + 1`` on [0, 1] whose
-    derivatives up to ``n`` at 0 and at 1 are ``d = (p(0), p'(0), ..., p(1), p'(1), ...)``."""
-    N = 2 * n + 2
-    V = np.zeros((N, N))
-    for i in range(n + 1):
-        for q in range(i, N):
-            fall = math.factorial(q) / math.factorial(q - i)  # d^i/ds^i of s^q is fall s^(q - i)
-            V[i, q] = fall if q == i else 0.0  # at s = 0
-            V[n + 1 + i, q] = fall  # at s = 1
-    return np.linalg.inv(V)
 
 
 class Loop:
@@ -119,8 +107,9 @@ class Loop:
             data = np.concatenate([a0 * scale, a1 * scale])  # (N, 2)
             coef = self.H @ data  # (N, 2): each signal's polynomial in s over the step
             z = np.concatenate([x, coef[:, 0], coef[:, 1], [1.0]])
-            self._integrate(acc, k * h, z)
-            x = (self.E @ z)[:nx]
+            zn = self.E @ z
+            self._integrate(acc, k * h, z, zn[1])
+            x = zn[:nx]
             dl = a1  # the delayed signals' derivatives at the step's end, left of it
             dr = right[j + 1] if j + 1 >= 0 else zero  # right of it (a jump or kink one delay back)
             left[k + 1] = self.derivatives(x, dl)
@@ -130,19 +119,19 @@ class Loop:
     def _wl(self, z, s):
         return (scipy.linalg.expm(self.M * self.h * s) @ z)[1]
 
-    def _integrate(self, acc, t0, z):
-        """The step's integrals, split where ``1 - wl`` changes sign."""
-        e0, e1 = 1.0 - z[1], 1.0 - (self.E @ z)[1]
+    def _integrate(self, acc, t0, z, wl_end):
+        """The step's integrals, from its start ``z`` and end ``wl_end``, split where ``1 - wl`` changes sign."""
+        e0, e1 = 1.0 - z[1], 1.0 - wl_end
         e_nodes = 1.0 - self.E_nodes @ z
         if np.all(np.sign(np.r_[e0, e_nodes, e1]) == np.sign(e0)):
             self._add(acc, t0, GL_S, 0.5 * GL_W, e_nodes)
             return
-        else:  # the error's zeros in the step: between samples of a sign change (at most one each, this smooth)
-            s = np.r_[0.0, GL_S, 1.0]
-            e = np.r_[e0, e_nodes, e1]
-            roots = [brentq(lambda u: 1.0 - self._wl(z, u), s[i], s[i + 1], xtol=1e-15)
-                     for i in range(len(s) - 1) if e[i] * e[i + 1] < 0.0]
-            cuts = [0.0, *roots, 1.0]
+        # the error's zeros in the step: between samples of a sign change (at most one each, this smooth)
+        s = np.r_[0.0, GL_S, 1.0]
+        e = np.r_[e0, e_nodes, e1]
+        roots = [brentq(lambda u: 1.0 - self._wl(z, u), s[i], s[i + 1], xtol=1e-15)
+                 for i in range(len(s) - 1) if e[i] * e[i + 1] < 0.0]
+        cuts = [0.0, *roots, 1.0]
         for u, v in zip(cuts[:-1], cuts[1:]):
             nodes = u + (v - u) * GL_S
             self._add(acc, t0, nodes, 0.5 * (v - u) * GL_W, np.array([1.0 - self._wl(z, sg) for sg in nodes]))

@@ -38,20 +38,20 @@ MAX_GUARDS = 2
 TAYLOR_TOL = 1e-13  # series truncation, relative to exp(M h): far inside the 1e-6 contract (bench/bench_kernel.py)
 
 
-def _hermite5() -> np.ndarray:
-    """Hermite data (f0, h f0', h^2 f0'', f1, h f1', h^2 f1'') -> coefficients of p(s), s = tau/h."""
-    V = np.zeros((6, 6))
-    for j in range(6):
-        V[0, j] = 1.0 if j == 0 else 0.0
-        V[1, j] = 1.0 if j == 1 else 0.0
-        V[2, j] = 2.0 if j == 2 else 0.0
-        V[3, j] = 1.0
-        V[4, j] = j
-        V[5, j] = j * (j - 1)
+def hermite_matrix(n: int) -> np.ndarray:
+    """Hermite data ``(f0, h f0', ..., h^n f0^(n), f1, h f1', ..., h^n f1^(n))`` -> coefficients of the
+    polynomial ``p(s)`` of degree ``2 n + 1``, ``s = tau / h`` (n = 2: the engine's quintic pieces)."""
+    N = 2 * n + 2
+    V = np.zeros((N, N))  # row i: the i-th derivative at s = 0, row n + 1 + i: at s = 1, of each power s^q
+    for i in range(n + 1):
+        for q in range(i, N):
+            fall = math.factorial(q) // math.factorial(q - i)  # d^i/ds^i s^q = fall s^(q - i)
+            V[i, q] = fall if q == i else 0.0
+            V[n + 1 + i, q] = fall
     return np.linalg.inv(V)
 
 
-HERMITE5 = _hermite5()
+HERMITE5 = hermite_matrix(2)
 
 
 @dataclass(frozen=True)

@@ -11,12 +11,14 @@ import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bench"))
 
-from register_order import INTEGRALS, Loop, hermite_matrix  # noqa: E402
+from register_order import INTEGRALS, Loop  # noqa: E402
 
 import study  # noqa: E402
+from study.discretise import hermite_matrix  # noqa: E402
 
 
 def test_the_hermite_matrix_interpolates_the_derivatives_at_both_ends():
+    # discretise.hermite_matrix serves the engine's quintic (n = 2) and the script's septic (n = 3)
     rng = np.random.default_rng(3)
     for n in (2, 3):  # (the septic's matrix is an 8 x 8 inverse: its rounding is some 1e-12)
         d = rng.normal(size=2 * n + 2)
