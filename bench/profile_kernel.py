@@ -33,6 +33,8 @@ Example::
 from __future__ import annotations
 
 import argparse
+import bisect
+import ctypes
 import itertools
 import os
 import re
@@ -205,9 +207,6 @@ def _profile(args, cache: str, map_path: str) -> int:
 
 def _annotate(data: str, functions: dict, n_functions: int) -> None:
     """The hottest windows of instructions of the ``n_functions`` compiled functions with the most samples."""
-    import bisect
-    import ctypes
-
     ips = subprocess.run(["perf", "script", "-i", data, "-F", "ip"], capture_output=True, text=True).stdout.split()
     spans = sorted((address, address + size, name) for address, (size, name) in functions.items())
     starts = [a for a, _, _ in spans]

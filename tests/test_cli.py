@@ -368,7 +368,7 @@ def test_a_user_who_is_not_root_gets_the_same_error_for_a_read_only_folder(argv,
     (d / "r.csv").write_text("precious")
     d.chmod(0o555)
     cache = tmp_path / "numba"  # the package's compiled-code folders, created at import: writable by that user
-    cache.mkdir(mode=0o777)
+    cache.mkdir()
     cache.chmod(0o777)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), HOME=str(tmp_path))
     out = subprocess.run([*_not_root(), sys.executable, "-m", "study.cli", *[a.format(d=d) for a in argv]],
