@@ -26,8 +26,10 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from collections.abc import Mapping
 from functools import lru_cache
+from types import MappingProxyType
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,30 +37,33 @@ from . import kernel
 from .accumulator import N_ACC, TRUNCATED
 from .discretise import discretise
 from .errors import StudyError, ToolError
-from .plant import controller_rows, param_vector
+from .plant import param_vector, stacked_controller_rows
 
 ENGINE_NAMES = ("exact", "casadi")
 MAX_STEPS = 10**8  # steps of one simulation (memory stays constant without a trajectory)
 MAX_TRAJECTORY_POINTS = 5 * 10**6  # a kept trajectory costs about 100 bytes a point
 
 
-@dataclass(frozen=True)
-class Trace:
+class Trace(NamedTuple):
     """What an engine returns for one gain set.
 
     ``acc``: the accumulator (:mod:`study.accumulator` slots); ``flags``:
     DIVERGED, CHATTER; ``signals``: ``t``, ``x`` (n, 6), ``mode``, ``Ts``,
-    ``Tm``, ``u`` (empty without a trajectory); ``extra``: engine-specific
-    entries for the response's ``params``.
+    ``Tm``, ``u`` (empty without a trajectory); ``switch_times``,
+    ``switch_modes``: every switch (None without a trajectory); ``extra``:
+    engine-specific entries for the response's ``params``.
+
+    A NamedTuple, as a frozen dataclass with new empty arrays took 3 of a simulation's 75 us of Python: its
+    defaults are immutable and shared.
     """
 
     acc: np.ndarray
     flags: int
     n_switches: int
-    signals: dict = field(default_factory=dict)
-    switch_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    switch_modes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    extra: dict = field(default_factory=dict)
+    signals: Mapping = MappingProxyType({})
+    switch_times: np.ndarray | None = None
+    switch_modes: np.ndarray | None = None
+    extra: Mapping = MappingProxyType({})
 
 
 def get_engine(name):
@@ -166,7 +171,7 @@ def _load_step_index(scenario, h: float) -> int:
     return int(k)
 
 
-def _rows(scenario, p, D, T, G) -> kernel.Rows:
+def _rows(scenario, p, T, G) -> kernel.Rows:
     """Controller rows of gain sets G (n, 4), one row each, with their slope and curvature rows per mode slot.
 
     With ``x' = A x + B u + c`` in slot s: ``a' = CaA x + CaB u + Cac`` and
@@ -175,18 +180,18 @@ def _rows(scenario, p, D, T, G) -> kernel.Rows:
     ``T`` is :func:`_row_transform`'s: one product gives every derived row, in
     the layout of ``kernel.Rows.Pa`` (the kernel takes its parts as views).
     """
-    Ca, Da, Cb, Db = controller_rows(scenario.dynamics, scenario.variant, p, G)
+    C, direct = stacked_controller_rows(scenario.dynamics, scenario.variant, p, G)  # a's rows, then b's
     n = G.shape[0]
-    P = np.concatenate([Ca, Cb]) @ T  # a's rows, then b's: one product for both signals
-    r0 = scenario.r0
-    return kernel.Rows(Ca, Cb, Da * r0, Db * r0, P[:n], P[n:])
+    P = C @ T  # one product for both signals
+    direct *= scenario.r0
+    return kernel.Rows(C[:n], C[n:], direct[:n], direct[n:], P[:n], P[n:])
 
 
 def kernel_inputs(model, scenario, G: np.ndarray):
     """The kernel's arguments for gain sets G (n, 4): shared maps, settings, controller rows (``kernel.Maps``,
     ``kernel.Settings``, ``kernel.Rows``); ``bench/bench_kernel.py`` times the kernel on them."""
-    p, D, M, T, S = _setup(model, scenario)
-    return M, S, _rows(scenario, p, D, T, G)
+    p, _D, M, T, S = _setup(model, scenario)
+    return M, S, _rows(scenario, p, T, G)
 
 
 class ExactEngine:

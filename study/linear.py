@@ -18,7 +18,7 @@ from scipy.linalg import lapack, matrix_balance
 
 from . import routh
 from .jitcache import njit
-from .plant import controller_rows, mode_matrices, param_vector
+from .plant import controller_rows, mode_matrices, param_vector, stacked_controller_rows
 
 if TYPE_CHECKING:  # python-control takes 1.5 s to import: only the functions that build its systems load it
     import control as ct
@@ -116,8 +116,9 @@ def _gain_rows(parts: _LoopParts, variant: str, gains):
     """The rows of ``a`` and ``b`` of gain sets ``gains`` on every state (:func:`study.plant.controller_rows`), for
     the plant of the loop's ``parts``."""
     G = np.atleast_2d(np.asarray(gains, dtype=float))
-    Ca, _Da, Cb, _Db = controller_rows("none", variant, parts.p, G)
-    return Ca, Cb
+    C, _D = stacked_controller_rows("none", variant, parts.p, G)
+    n = G.shape[0]
+    return C[:n], C[n:]
 
 
 def _assemble(parts: _LoopParts, Ca: np.ndarray, Cb: np.ndarray | None) -> np.ndarray:
@@ -238,14 +239,24 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
     """
     parts = _loop_parts(plant, variant, pade_order)
     Ca, Cb = _gain_rows(parts, variant, gains)
-    A, verdict, stable, decided, undriven = _assemble_verdicts(parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Cb,
-                                                               parts.scale, parts.scale_a, routh.SIGMA_REL)
-    if not decided:  # a verdict UNDECIDED: within the margin of the boundary
+    args = (parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Cb, parts.scale, parts.scale_a, routh.SIGMA_REL)
+    stable, decided, undriven = _stable_verdicts(*args)
+    if not decided:  # a verdict UNDECIDED: within the margin of the boundary (rare: assembled again, kept)
+        A, verdict, stable, _, _ = _assemble_verdicts(*args)
         near = np.flatnonzero(verdict == routh.UNDECIDED)
         stable[near] = _max_real_eigenvalue(A[near]) < 0.0
     if undriven and not _pade_max_real(plant.Td, pade_order) < 0.0:
         stable[:] = False
     return stable
+
+
+@njit(nogil=True)
+def _stable_verdicts(fixed, B, Bp, Dp, keep, Ca, Cb, scale, scale_a, sigma_rel):
+    """:func:`_assemble_verdicts` without the matrices and the verdicts, which a call returns only when one is
+    UNDECIDED: taking two arrays out to Python cost 1.3 of its 7 us for one gain set."""
+    _A, _verdict, stable, decided, undriven = _assemble_verdicts(fixed, B, Bp, Dp, keep, Ca, Cb, scale, scale_a,
+                                                                  sigma_rel)
+    return stable, decided, undriven
 
 
 @njit(nogil=True)

@@ -118,29 +118,29 @@ def from_accumulator(acc: np.ndarray, r0: float, diverged: bool = False, stable:
     stable : bool
         The linearised loop's verdict; ``stable`` is it and not ``diverged``.
     """
-    out = {"stable": bool(stable and not diverged)}
     if diverged:
-        out.update({k: None for k in METRIC_KEYS if k != "stable"})
+        out = {"stable": False, **{k: None for k in METRIC_KEYS if k != "stable"}}
         out["settled"] = False
         return out
-    t10, t90 = acc[ac.I_T10], acc[ac.I_T90]
-    e_end = abs(acc[ac.I_EEND])
-    settled = e_end <= ac.BAND * r0
-    tlast = acc[ac.I_TLAST]
-    out.update({
-        "itae": float(acc[ac.I_ITAE]),
-        "iae": float(acc[ac.I_IAE]),
-        "ise": float(acc[ac.I_ISE]),
-        "itse": float(acc[ac.I_ITSE]),
-        "overshoot_pct": float(max(0.0, acc[ac.I_WMAX] - r0) / r0 * 100.0),
-        "rise_time_s": None if (math.isnan(t10) or math.isnan(t90)) else float(t90 - t10),
+    a = np.asarray(acc, dtype=float).tolist()  # Python floats: numpy's scalars cost a response 3 us here
+    t10, t90 = a[ac.I_T10], a[ac.I_T90]
+    e_end = abs(a[ac.I_EEND])
+    settled = bool(e_end <= ac.BAND * r0)
+    tlast = a[ac.I_TLAST]
+    return {
+        "stable": bool(stable),
+        "itae": a[ac.I_ITAE],
+        "iae": a[ac.I_IAE],
+        "ise": a[ac.I_ISE],
+        "itse": a[ac.I_ITSE],
+        "overshoot_pct": max(0.0, a[ac.I_WMAX] - r0) / r0 * 100.0,
+        "rise_time_s": None if (math.isnan(t10) or math.isnan(t90)) else t90 - t10,
         # last time outside the band; a response that never left it settled at 0
-        "settling_time_s": (0.0 if math.isnan(tlast) else float(tlast)) if settled else None,
-        "steady_state_error": float(e_end),
-        "peak_time_s": float(acc[ac.I_TPEAK]),
-        "settled": bool(settled),
-    })
-    return out
+        "settling_time_s": (0.0 if math.isnan(tlast) else tlast) if settled else None,
+        "steady_state_error": e_end,
+        "peak_time_s": a[ac.I_TPEAK],
+        "settled": settled,
+    }
 
 
 def step_metrics(t, wl, dwl, r0: float = 1.0) -> dict:

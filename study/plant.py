@@ -260,7 +260,10 @@ _buffers = threading.local()  # per thread: a CasADi buffer holds pointers to it
 
 
 def _rows_buffer(backlash_model: str, variant: str, n: int):
-    """This thread's CasADi buffer of the controller rows of n gain sets, with the arrays it reads and writes."""
+    """This thread's CasADi buffer of the controller rows of n gain sets, with the arrays it reads and writes:
+    the rows of ``a`` and of ``b`` into one (2n, 6) array and their direct terms into one (2n,) array, so that a
+    caller that takes both signals' rows at once (the engine, the pole test) neither stacks nor copies them
+    apart."""
     cache = getattr(_buffers, "by_key", None)
     if cache is None:
         cache = _buffers.by_key = {}
@@ -269,14 +272,26 @@ def _rows_buffer(backlash_model: str, variant: str, n: int):
         if len(cache) > 128:  # a GA's populations come in some 20 sizes, each for the kernel and the pole test:
             cache.clear()  # 16 entries were thrashed, a new buffer in most calls (about 30 us each)
         p, gains = np.zeros(len(PARAM_NAMES)), np.zeros((n, 4))
-        out = (np.zeros((n, N_STATES)), np.zeros(n), np.zeros((n, N_STATES)), np.zeros(n))
+        C, D = np.zeros((2 * n, N_STATES)), np.zeros(2 * n)
         buf, evaluate = _ctrl_map(backlash_model, variant, n).buffer()
         buf.set_arg(0, memoryview(p))
         buf.set_arg(1, memoryview(gains))  # (n, 4) row-major is CasADi's (4, n) column-major
-        for i, a in enumerate(out):
+        for i, a in enumerate((C[:n], D[:n], C[n:], D[n:])):  # Ca, Da, Cb, Db
             buf.set_res(i, memoryview(a))
-        cache[key] = (p, gains, out, buf, evaluate)
+        cache[key] = (p, gains, C, D, buf, evaluate)
     return cache[key]
+
+
+def stacked_controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.ndarray):
+    """:func:`controller_rows` with both signals stacked: ``C`` (2n, 6), the rows of ``a`` then those of ``b``,
+    and ``D`` (2n,), their direct terms, for gain sets ``gains`` (n, 4)."""
+    gains = np.asarray(gains, dtype=float)
+    gains = gains if gains.ndim == 2 else np.atleast_2d(gains)
+    p_in, g_in, C, D, _buf, evaluate = _rows_buffer(backlash_model, variant, gains.shape[0])
+    p_in[:] = p
+    g_in[:] = gains
+    evaluate()
+    return C.copy(), D.copy()
 
 
 def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.ndarray):
@@ -290,10 +305,6 @@ def controller_rows(backlash_model: str, variant: str, p: np.ndarray, gains: np.
     calls: converting to and from ``DM`` cost 29 us a call, a new buffer 11 us,
     a kept one 3 us (measured, one gain set).
     """
-    gains = np.asarray(gains, dtype=float)
-    gains = gains if gains.ndim == 2 else np.atleast_2d(gains)
-    p_in, g_in, (Ca, Da, Cb, Db), _buf, evaluate = _rows_buffer(backlash_model, variant, gains.shape[0])
-    p_in[:] = p
-    g_in[:] = gains
-    evaluate()
-    return Ca.copy(), Da.copy(), Cb.copy(), Db.copy()
+    C, D = stacked_controller_rows(backlash_model, variant, p, gains)
+    n = D.shape[0] // 2
+    return C[:n], D[:n], C[n:], D[n:]

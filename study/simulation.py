@@ -111,9 +111,24 @@ def finalise(acc, flags: int, n_switches: int, scenario: Scenario, stable_lin: b
 
 def run_params(model: Model, scenario: Scenario, gains, engine: str, extra: dict) -> dict:
     """Everything a response was computed from: model, scenario, gains, engine (and its own settings)."""
-    return {"model": model.name, "model_path": model.path, **scenario.as_dict(),
-            "gains": dict(zip(GAIN_NAMES, map(float, gains))), "engine": engine, "plant": model.plant.as_dict(),
-            **extra}
+    head, plant = _params_of(model, scenario)
+    return {**head, "gains": dict(zip(GAIN_NAMES, np.asarray(gains, dtype=float).tolist())), "engine": engine,
+            "plant": dict(plant), **extra}
+
+
+_params_cache: dict = {}  # (id(model), id(scenario)) -> (model, scenario, head, plant): both objects are frozen
+
+
+def _params_of(model: Model, scenario: Scenario) -> tuple[dict, dict]:
+    """:func:`run_params`' entries of the model and the scenario, kept for the last few pairs of objects (they took
+    4 of its 8 us a call); the objects are held, so that their ids stay theirs."""
+    hit = _params_cache.get((id(model), id(scenario)))
+    if hit is None or hit[0] is not model or hit[1] is not scenario:
+        if len(_params_cache) > 32:
+            _params_cache.clear()
+        head = {"model": model.name, "model_path": model.path, **scenario.as_dict()}
+        hit = _params_cache[(id(model), id(scenario))] = (model, scenario, head, model.plant.as_dict())
+    return hit[2], hit[3]
 
 
 @dataclass(frozen=True)
@@ -182,9 +197,10 @@ class Response:
 def _response(trace, metrics: dict, params: dict) -> Response:
     sig = trace.signals
     if not sig:  # no trajectory kept: every signal empty (new arrays: a response's arrays are its own)
-        empty = np.zeros(0)
-        return Response(empty, empty, empty, empty, empty, empty, empty, empty, empty, empty, np.zeros(0, np.int64),
-                         trace.switch_times, trace.switch_modes, metrics, params)
+        empty, none = np.zeros(0), np.zeros(0, np.int64)
+        return Response(empty, empty, empty, empty, empty, empty, empty, empty, empty, empty, none,
+                        empty if trace.switch_times is None else trace.switch_times,
+                        none if trace.switch_modes is None else trace.switch_modes, metrics, params)
     states = {name: sig["x"][:, i] for i, name in enumerate(STATE_NAMES)}
     return Response(t=sig["t"], Ts=sig["Ts"], Tm=sig["Tm"], u=sig["u"], mode=sig["mode"], switch_times=trace.switch_times,
                     switch_modes=trace.switch_modes, metrics=metrics, params=params, **states)

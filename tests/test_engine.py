@@ -344,7 +344,7 @@ def test_a_gain_sets_derived_rows_as_the_kernel_reads_them_are_its_rows_times_ea
     sc = study.Scenario.from_model(model, variant=variant, backlash_model="physical", load_step_nm=2.0)
     G = np.array(model.published_gains) * np.array([[1.0, 1.0, 1.0, 1.0], [0.8, 1.2, 0.9, 1.1], [1.3, 0.7, 1.1, 0.9]])
     p, D, M, T, S = engine._setup(model, sc)
-    Rw = engine._rows(sc, p, D, T, G)
+    Rw = engine._rows(sc, p, T, G)
     A, B, c = D.A, D.B, D.c
     assert A.shape[0] == 6
     Ac = np.einsum("sij,sj->si", A, c)
