@@ -56,6 +56,8 @@ GL_B = np.stack([_basis(sv) for sv in GL_S])  # (4 nodes, 6 basis values: y0, m0
 # the largest magnitudes of the basis on [0, 1]: the slopes' s (1-s)^2 and s^2 (1-s), 4/27 (at s = 1/3, 2/3);
 # the bump's s^2 (1-s)^3 and s^3 (1-s)^2, 108/3125 (at s = 2/5, 3/5); the values' two sum to 1 (piece_range)
 SLOPE_BOUND, BUMP_BOUND = 4.0 / 27.0, 108.0 / 3125.0
+# a level's crossing in a piece, in the piece's unit (its step): 1.5e-15 s at 1.5 ms, far inside SPEC's 1e-5 s
+ROOT_TOL = 1e-12
 
 # reassociation lets LLVM overlap the short dot products and vectorise lane loops (deterministic for
 # one build); no finite-math flags, so NaN tests stay valid. error_model "numpy": a division by zero
@@ -109,10 +111,16 @@ def _herm5_d(s, y0, y1, m0, m1, p0, p1):
 
 
 @jit
-def _herm_root(lo, hi, thr, y0, y1, m0, m1, p0, p1):
-    """Root of the quintic minus ``thr`` on a monotone bracket [lo, hi]: safeguarded Newton."""
-    flo = herm5(lo, y0, y1, m0, m1, p0, p1) - thr
-    x = 0.5 * (lo + hi)
+def _herm_root(lo, hi, flo, fhi, thr, y0, y1, m0, m1, p0, p1):
+    """Root of the quintic minus ``thr`` on a monotone bracket [lo, hi], where it takes ``flo`` and ``fhi`` (of
+    opposite signs, or ``fhi`` zero): safeguarded Newton from the secant's point.
+
+    It stops at a step of at most :data:`ROOT_TOL`. Near the root the quintic's value is known to its rounding
+    only (a few 1e-16 of ``thr``), and a step of that noise over the slope is what Newton then makes; with a
+    tolerance of 1e-16, a fifth of the roots took 10 to 19 steps, the bracket closing by halves, against 2 from
+    the secant's point with :data:`ROOT_TOL` (3000 pieces around a crossing).
+    """
+    x = lo - flo * (hi - lo) / (fhi - flo)
     for _ in range(80):
         f = herm5(x, y0, y1, m0, m1, p0, p1) - thr
         if f == 0.0:
@@ -125,10 +133,10 @@ def _herm_root(lo, hi, thr, y0, y1, m0, m1, p0, p1):
         xn = x - f / d if d != 0.0 else 0.5 * (lo + hi)
         if not (lo < xn < hi):
             xn = 0.5 * (lo + hi)
-        if abs(xn - x) < 1e-16:
+        if abs(xn - x) <= ROOT_TOL:
             return xn
         x = xn
-        if hi - lo < 1e-16:
+        if hi - lo <= ROOT_TOL:
             break
     return x
 
@@ -404,17 +412,17 @@ def _piece(acc, t0, H, sa, sb, y0, y1, m0, m1, p0, p1, r0):
     _extremes(acc, yb, t0 + sb * H)
     thr = RISE_LO * r0
     if math.isnan(acc[I_T10]) and ya < thr <= yb:
-        acc[I_T10] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1, p0, p1)
+        acc[I_T10] = t0 + H * _herm_root(sa, sb, ya - thr, yb - thr, thr, y0, y1, m0, m1, p0, p1)
     thr = RISE_HI * r0
     if math.isnan(acc[I_T90]) and ya < thr <= yb:
-        acc[I_T90] = t0 + H * _herm_root(sa, sb, thr, y0, y1, m0, m1, p0, p1)
+        acc[I_T90] = t0 + H * _herm_root(sa, sb, ya - thr, yb - thr, thr, y0, y1, m0, m1, p0, p1)
     if abs(r0 - yb) > band:
         acc[I_TLAST] = t0 + sb * H
     elif abs(r0 - ya) > band:
         edge = r0 - band if ya < r0 else r0 + band
-        acc[I_TLAST] = t0 + H * _herm_root(sa, sb, edge, y0, y1, m0, m1, p0, p1)
+        acc[I_TLAST] = t0 + H * _herm_root(sa, sb, ya - edge, yb - edge, edge, y0, y1, m0, m1, p0, p1)
     if (r0 - ya) * (r0 - yb) < 0.0:
-        sr = _herm_root(sa, sb, r0, y0, y1, m0, m1, p0, p1)
+        sr = _herm_root(sa, sb, ya - r0, yb - r0, r0, y0, y1, m0, m1, p0, p1)
         _integrate(acc, t0, H, sa, sr, y0, y1, m0, m1, p0, p1, r0)
         _integrate(acc, t0, H, sr, sb, y0, y1, m0, m1, p0, p1, r0)
     else:

@@ -262,3 +262,33 @@ def test_metric_columns_are_from_accumulator_row_by_row():
                 assert np.isnan(cols[k][i])
             else:
                 assert cols[k][i] == v and type(v) is (bool if k in ("stable", "settled") else float)
+
+
+def test_a_levels_crossing_in_a_piece_is_its_root_to_the_rounding():
+    """accumulator._herm_root on quintic pieces around a crossing (sines over one 1.5 ms step): the root of the
+    piece, as scipy's brentq finds it to 1e-15, within the tolerance; a crossing at the bracket's end is that end."""
+    from scipy.optimize import brentq
+
+    from study import accumulator as ac
+
+    rng = np.random.default_rng(5)
+    H, worst, n = 0.0015, 0.0, 0
+    while n < 300:
+        A, w, ph = rng.uniform(0.01, 0.3), rng.uniform(2.0, 60.0), rng.uniform(0.0, 2 * np.pi)
+        t0 = (np.pi * rng.integers(1, 5) - ph) / w - rng.uniform(0.01, 0.99) * H
+        y = [1.0 + A * np.sin(w * t + ph) for t in (t0, t0 + H)]
+        m = [H * A * w * np.cos(w * t + ph) for t in (t0, t0 + H)]
+        c = [-H * H * A * w * w * np.sin(w * t + ph) for t in (t0, t0 + H)]
+        p0, p1 = ac.bump(y[0], y[1], m[0], m[1], c[0], c[1])
+        coef = (y[0], y[1], m[0], m[1], p0, p1)
+        if (1.0 - y[0]) * (1.0 - y[1]) >= 0.0:
+            continue
+        n += 1
+        got = ac._herm_root(0.0, 1.0, ac.herm5(0.0, *coef) - 1.0, ac.herm5(1.0, *coef) - 1.0, 1.0, *coef)
+        ref = brentq(lambda s, k=coef: ac.herm5(s, *k) - 1.0, 0.0, 1.0, xtol=1e-15, rtol=8.9e-16)
+        # near the root the quintic is known to its rounding, about 2e-16 over a slope of 1e-3 at least here
+        noise = 4e-16 / abs(ac._herm5_d(ref, *coef))
+        worst = max(worst, abs(got - ref) / (ac.ROOT_TOL + noise))
+    assert worst <= 1.0
+    coef = (0.2, 1.0, 0.9, 0.1, 0.0, 0.0)  # y(1) is the level: the root is the bracket's end
+    assert ac._herm_root(0.0, 1.0, 0.2 - 1.0, 0.0, 1.0, *coef) == 1.0
