@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from oracle import simulate_oracle  # noqa: E402
 
 import study  # noqa: E402
-from study.discretise import hermite_matrix  # noqa: E402
+from study.discretise import augmented_generator, hermite_matrix  # noqa: E402
 from study.plant import controller_rows, mode_matrices, param_vector  # noqa: E402
 
 GL_X, GL_W = np.polynomial.legendre.leggauss(8)
@@ -65,14 +65,7 @@ class Loop:
         self.H = hermite_matrix(n)
         N = 2 * n + 2  # coefficients of each delayed signal's polynomial in the step fraction
         nx = self.A.shape[0]
-        M = np.zeros((nx + 2 * N + 1, nx + 2 * N + 1))
-        M[:nx, :nx] = self.A
-        M[:nx, nx] = self.B[:, 0]
-        M[:nx, nx + N] = self.B[:, 1]
-        shift = np.diag(np.arange(1.0, N), 1) / h  # d/dt of the coefficients in powers of s = (t - t_k) / h
-        M[nx:nx + N, nx:nx + N] = shift
-        M[nx + N:nx + 2 * N, nx + N:nx + 2 * N] = shift
-        M[:nx, -1] = self.c
+        M = augmented_generator(self.A, self.B, self.c, h, N)  # the engine's, with N coefficients a signal
         self.M, self.nx, self.N = M, nx, N
         self.E = scipy.linalg.expm(M * h)
         self.E_nodes = np.array([scipy.linalg.expm(M * h * s)[1] for s in GL_S])  # wl at the nodes

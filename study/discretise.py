@@ -33,7 +33,6 @@ from .errors import StudyError, ToolError
 from .plant import N_STATES, mode_matrices
 
 NC = 6  # quintic: coefficients per delayed signal
-N_AUG = N_STATES + 2 * NC + 1  # state, two quintic inputs, constant
 MAX_GUARDS = 2
 TAYLOR_TOL = 1e-13  # series truncation, relative to exp(M h): far inside the 1e-6 contract (bench/bench_kernel.py)
 
@@ -139,6 +138,23 @@ def _share_contact(out, K, ng, target, rows) -> None:
             rows[s] = rows[2]
 
 
+def augmented_generator(A, B, c, h: float, nc: int) -> np.ndarray:
+    """The generator of one step's exact map: ``x' = A x + B (a, b) + c`` with each delayed signal a polynomial
+    of ``nc`` coefficients in ``s = tau / h`` that moves with the step, and the constant; ``expm(M h)`` of the
+    result is the map of the state ``(x, a's coefficients, b's, 1)``."""
+    n = A.shape[0]
+    ia, ib, ic = n, n + nc, n + 2 * nc
+    M = np.zeros((ic + 1, ic + 1))
+    M[:n, :n] = A
+    M[:n, ia] = B[:, 0]
+    M[:n, ib] = B[:, 1]
+    shift = np.diag(np.arange(1.0, nc), 1) / h  # d/dtau of the moving polynomial coefficients
+    M[ia:ib, ia:ib] = shift
+    M[ib:ic, ib:ic] = shift
+    M[:n, ic] = c
+    return M
+
+
 def _mode_block(mats, n, h, r0, load_nm, Jl):
     """Maps of the three mode slots, with a load torque ``load_nm`` (N m) on the load."""
     out = {
@@ -153,7 +169,6 @@ def _mode_block(mats, n, h, r0, load_nm, Jl):
     K = np.zeros(3, np.int64)
     ng = np.zeros(3, np.int64)
     target = np.zeros((3, MAX_GUARDS), np.int64)
-    shift = np.diag(np.arange(1.0, NC), 1) / h  # d/dtau of the moving polynomial coefficients
     load = np.zeros(n)
     load[1] = -load_nm / Jl  # opposes the motion of the load when positive (SPEC section 9)
     ia, ib, ic = n, n + NC, n + 2 * NC
@@ -161,13 +176,7 @@ def _mode_block(mats, n, h, r0, load_nm, Jl):
     for mode, mm in mats.items():
         s = mode + 1
         c = mm.e * r0 + mm.f0 + load
-        M = np.zeros((N_AUG, N_AUG))
-        M[:n, :n] = mm.A
-        M[:n, ia] = mm.B[:, 0]
-        M[:n, ib] = mm.B[:, 1]
-        M[ia:ib, ia:ib] = shift
-        M[ib:ic, ib:ic] = shift
-        M[:n, ic] = c
+        M = augmented_generator(mm.A, mm.B, c, h, NC)
         E = scipy.linalg.expm(M * h)
         # a state held constant in this mode (theta_b in contact) stays bit-exact
         for i in np.flatnonzero(~M.any(axis=1)):
