@@ -115,9 +115,8 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
 def _gain_rows(parts: _LoopParts, variant: str, gains):
     """The rows of ``a`` and ``b`` of gain sets ``gains`` on every state (:func:`study.plant.controller_rows`), for
     the plant of the loop's ``parts``."""
-    G = np.atleast_2d(np.asarray(gains, dtype=float))
-    C, _D = stacked_controller_rows("none", variant, parts.p, G)
-    n = G.shape[0]
+    C, _D = stacked_controller_rows("none", variant, parts.p, gains)
+    n = C.shape[0] // 2
     return C[:n], C[n:]
 
 
