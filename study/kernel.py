@@ -1953,16 +1953,52 @@ def flush_pieces(F, P, n, acc, fst, r0):
         P[PD_QUIET * PEND_COLS + p] = 1.0 if quiet else 0.0
         for j in range(4):
             P[(PD_TERMS + j) * PEND_COLS + p] = terms[j]
-    for p in range(n):
-        t0, y0, dy0, ddy0 = _pending_end(P, p)
-        t1, y1, wl1, wl2 = _pending_end(P, p + 1)
-        terms = (P[PD_TERMS * PEND_COLS + p], P[(PD_TERMS + 1) * PEND_COLS + p], P[(PD_TERMS + 2) * PEND_COLS + p],
-                 P[(PD_TERMS + 3) * PEND_COLS + p])
-        add_piece(F, 1, 0, True, P[PD_QUIET * PEND_COLS + p] != 0.0, terms, t0, y0, dy0, ddy0, t1, y1, wl1, wl2,
-                  r0, band)
-        if F[L_SPLIT] != 0.0:
-            lane_split(F, 1, 0, acc, fst, t1, y1, wl1, wl2, r0)
+    _add_pending(F, P, n, acc, fst, r0, band)
     return 0
+
+
+@jit_step
+def _add_pending(F, P, n, acc, fst, r0, band):
+    """The ``n`` pending pieces, tested and integrated (P's rows PD_QUIET, PD_TERMS), added in order into a lone
+    lane's rows as :func:`add_piece` adds them, a piece to split by :func:`lane_split`. The integrals and the
+    extremes are carried in registers from piece to piece, and F's rows written once: through F, each piece's
+    additions waited for the last one's stores (the same additions in the same order: the same bits)."""
+    s0, s1, s2, s3 = F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3]
+    w0, w1, w2, w3, w4 = F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4]
+    split = F[L_SPLIT]
+    for p in range(n):
+        t1, y1, wl1, wl2 = _pending_end(P, p + 1)
+        if P[PD_QUIET * PEND_COLS + p] != 0.0:
+            s0 += P[PD_TERMS * PEND_COLS + p]
+            s1 += P[(PD_TERMS + 1) * PEND_COLS + p]
+            s2 += P[(PD_TERMS + 2) * PEND_COLS + p]
+            s3 += P[(PD_TERMS + 3) * PEND_COLS + p]
+            if y1 > w0:
+                w0, w1 = y1, t1
+            if y1 < w2:
+                w2, w3 = y1, t1
+            if abs(r0 - y1) > band:
+                w4 = t1
+            split = 0.0
+            continue
+        t0, y0, dy0, ddy0 = _pending_end(P, p)
+        if not t1 - t0 > 0.0:  # add_piece's piece of no length: its end becomes the start, nothing added
+            split = 0.0
+            continue
+        F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3] = s0, s1, s2, s3
+        F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4] = w0, w1, w2, w3, w4
+        F[L_FST + F_TPREV], F[L_FST + F_YPREV], F[L_FST + F_DYPREV], F[L_FST + F_DDYPREV] = t0, y0, dy0, ddy0
+        F[L_SPLIT] = 1.0
+        lane_split(F, 1, 0, acc, fst, t1, y1, wl1, wl2, r0)
+        s0, s1, s2, s3 = F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3]
+        w0, w1, w2, w3, w4 = F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4]
+        split = F[L_SPLIT]
+    F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3] = s0, s1, s2, s3
+    F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4] = w0, w1, w2, w3, w4
+    F[L_SPLIT] = split
+    if n > 0:
+        t1, y1, wl1, wl2 = _pending_end(P, n)
+        F[L_FST + F_TPREV], F[L_FST + F_YPREV], F[L_FST + F_DYPREV], F[L_FST + F_DDYPREV] = t1, y1, wl1, wl2
 
 
 @jit_step
