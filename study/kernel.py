@@ -470,26 +470,38 @@ PTS = 16  # the search's work (Lane.pts): points, values and slopes in rows of P
 
 
 @jit_step
-def _poly_at(coef, K, pts, n):
-    """p and p' at the n points ``pts[:n]`` into ``pts[PTS:PTS + n]`` and ``pts[2 PTS:2 PTS + n]``.
+def _horner9(v, x, c):
+    """One Horner step ``v x + c`` of nine recurrences at once (tuples: registers)."""
+    return (v[0] * x[0] + c, v[1] * x[1] + c, v[2] * x[2] + c, v[3] * x[3] + c, v[4] * x[4] + c, v[5] * x[5] + c,
+            v[6] * x[6] + c, v[7] * x[7] + c, v[8] * x[8] + c)
 
-    The n Horner recurrences run side by side: one after the other, each is a
-    chain of K dependent multiply-adds (K is 27 in the play), and the search's
-    time was that latency. Each point gets the same operations as
-    :func:`_poly_fd`, so the same bits.
+
+@jit_step
+def _poly_at(coef, K, pts):
+    """p and p' at the N_SAMPLES + 1 points ``pts[:N_SAMPLES + 1]`` into the rows ``pts[PTS:]`` and ``pts[2 PTS:]``.
+
+    The recurrences of the points run side by side: one after the other, each
+    is a chain of K dependent multiply-adds (K is 27 in the play), and the
+    search's time was that latency. They are carried in tuples (registers):
+    through ``pts``, each degree waited for the last one's stores. Each point
+    gets the same operations as :func:`_poly_fd`, so the same bits.
     """
-    for q in range(n):
-        pts[PTS + q] = coef[K]
-        pts[2 * PTS + q] = K * coef[K]
+    x = (pts[0], pts[1], pts[2], pts[3], pts[4], pts[5], pts[6], pts[7], pts[8])
+    c = coef[K]
+    cd = K * coef[K]
+    v = (c, c, c, c, c, c, c, c, c)
+    d = (cd, cd, cd, cd, cd, cd, cd, cd, cd)
     for k in range(K - 1, 0, -1):  # the value's and the slope's recurrences side by side as well
-        c = coef[k]
-        cd = k * coef[k]
-        for q in range(n):
-            pts[PTS + q] = pts[PTS + q] * pts[q] + c
-            pts[2 * PTS + q] = pts[2 * PTS + q] * pts[q] + cd
+        v = _horner9(v, x, coef[k])
+        d = _horner9(d, x, k * coef[k])
     if K > 0:
-        for q in range(n):
-            pts[PTS + q] = pts[PTS + q] * pts[q] + coef[0]
+        v = _horner9(v, x, coef[0])
+    for q in range(N_SAMPLES + 1):
+        pts[PTS + q] = v[q]
+        pts[2 * PTS + q] = d[q]
+
+
+assert N_SAMPLES + 1 == 9, "_poly_at carries nine points"
 
 
 @jit_step
@@ -520,7 +532,7 @@ def _first_crossing(coef, K, dmax, eps, pts):
     pts[0] = eps
     for q in range(1, N_SAMPLES + 1):
         pts[q] = eps + (dmax - eps) * q / N_SAMPLES
-    _poly_at(coef, K, pts, N_SAMPLES + 1)
+    _poly_at(coef, K, pts)
     if pts[PTS] >= 0.0:
         return eps
     for q in range(1, N_SAMPLES + 1):
