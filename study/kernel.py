@@ -749,28 +749,42 @@ def series(A, B, c, K, s, z, h, X):
     scale = 0.0
     for i in range(NZ):
         scale = max(scale, abs(z[i]))
-    last = 0.0
     for i in range(NX):
         X[0, i] = z[i]
-    for k in range(min(NC, Ks)):  # the inputs' terms
-        last = _input_term(A, B, c, s, z, X, k, h, True)
+    last = _input_terms(A, B, c, s, z, X, min(NC, Ks), h, True)
     return _free_terms(A[s], X, NC, Ks, h, TAYLOR_TOL * scale, last) if Ks > NC else Ks
 
 
 @jit_step
-def _input_term(A, B, c, s, z, X, k, h, with_c):
-    """Term k + 1 of the series while the inputs' quintics (in z) enter:
-    ``(k + 1) X[k+1] = h (A X[k] + B U[k] + c [k = 0, with_c])``; returns its largest entry."""
-    inv = h / (k + 1)
+def _input_row(A, B, s, i, v, za, zb, x, inv):
+    """Entry i of a term while the inputs' quintics enter: ``inv (v + B U + A x)`` (``U = (za, zb)``)."""
+    v += B[s, i, 0] * za + B[s, i, 1] * zb
+    for j in range(NX):
+        v += A[s, i, j] * x[j]
+    return v * inv
+
+
+@jit_step
+def _input_terms(A, B, c, s, z, X, n, h, with_c):
+    """Terms 1 to n of the series while the inputs' quintics (in z) enter, into X:
+    ``(k + 1) X[k+1] = h (A X[k] + B U[k] + c [k = 0, with_c])``; returns the last one's largest entry.
+    The term is carried in a tuple from one degree to the next, as in :func:`_free_terms`."""
+    x = (X[0, 0], X[0, 1], X[0, 2], X[0, 3], X[0, 4], X[0, 5])
     top = 0.0
-    for i in range(NX):
-        v = c[s, i] if (k == 0 and with_c) else 0.0
-        v += B[s, i, 0] * z[IA + k] + B[s, i, 1] * z[IB + k]
-        for j in range(NX):
-            v += A[s, i, j] * X[k, j]
-        xk = v * inv
-        X[k + 1, i] = xk
-        top = max(top, abs(xk))
+    for k in range(n):
+        inv = h / (k + 1)
+        za, zb = z[IA + k], z[IB + k]
+        w = k == 0 and with_c
+        x = (_input_row(A, B, s, 0, c[s, 0] if w else 0.0, za, zb, x, inv),
+             _input_row(A, B, s, 1, c[s, 1] if w else 0.0, za, zb, x, inv),
+             _input_row(A, B, s, 2, c[s, 2] if w else 0.0, za, zb, x, inv),
+             _input_row(A, B, s, 3, c[s, 3] if w else 0.0, za, zb, x, inv),
+             _input_row(A, B, s, 4, c[s, 4] if w else 0.0, za, zb, x, inv),
+             _input_row(A, B, s, 5, c[s, 5] if w else 0.0, za, zb, x, inv))
+        top = 0.0
+        for i in range(NX):
+            X[k + 1, i] = x[i]
+            top = max(top, abs(x[i]))
     return top
 
 
@@ -1079,9 +1093,7 @@ def _kink_response(M, s, D, h, cut, delta, X, out):
     A, Ks = M.A, M.K[s]
     for i in range(NX):
         X[0, i] = 0.0
-    last = 0.0
-    for k in range(min(NC, Ks)):
-        last = _input_term(A, M.B, M.c, s, D, X, k, h, False)
+    last = _input_terms(A, M.B, M.c, s, D, X, min(NC, Ks), h, False)
     _state_at(X, _free_terms(A[s], X, NC, Ks, h, cut, last) if Ks > NC else Ks, delta, out)
 
 
