@@ -1987,42 +1987,54 @@ def _add_pending(F, P, n, acc, fst, r0, band):
     lane's rows as :func:`add_piece` adds them, a piece to split by :func:`lane_split`. The integrals and the
     extremes are carried in registers from piece to piece, and F's rows written once: through F, each piece's
     additions waited for the last one's stores (the same additions in the same order: the same bits)."""
-    s0, s1, s2, s3 = F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3]
-    w0, w1, w2, w3, w4 = F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4]
+    sums, ext = _metric_rows(F)
     split = F[L_SPLIT]
     for p in range(n):
         t1, y1, wl1, wl2 = _pending_end(P, p + 1)
-        if P[PD_QUIET * PEND_COLS + p] != 0.0:
-            s0 += P[PD_TERMS * PEND_COLS + p]
-            s1 += P[(PD_TERMS + 1) * PEND_COLS + p]
-            s2 += P[(PD_TERMS + 2) * PEND_COLS + p]
-            s3 += P[(PD_TERMS + 3) * PEND_COLS + p]
-            if y1 > w0:
-                w0, w1 = y1, t1
-            if y1 < w2:
-                w2, w3 = y1, t1
-            if abs(r0 - y1) > band:
-                w4 = t1
-            split = 0.0
-            continue
         t0, y0, dy0, ddy0 = _pending_end(P, p)
-        if not t1 - t0 > 0.0:  # add_piece's piece of no length: its end becomes the start, nothing added
-            split = 0.0
-            continue
-        F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3] = s0, s1, s2, s3
-        F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4] = w0, w1, w2, w3, w4
-        F[L_FST + F_TPREV], F[L_FST + F_YPREV], F[L_FST + F_DYPREV], F[L_FST + F_DDYPREV] = t0, y0, dy0, ddy0
-        F[L_SPLIT] = 1.0
-        lane_split(F, 1, 0, acc, fst, t1, y1, wl1, wl2, r0)
-        s0, s1, s2, s3 = F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3]
-        w0, w1, w2, w3, w4 = F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4]
-        split = F[L_SPLIT]
-    F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3] = s0, s1, s2, s3
-    F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4] = w0, w1, w2, w3, w4
+        split = 0.0
+        if P[PD_QUIET * PEND_COLS + p] != 0.0:
+            c = PD_TERMS * PEND_COLS + p
+            sums = (sums[0] + P[c], sums[1] + P[c + PEND_COLS], sums[2] + P[c + 2 * PEND_COLS],
+                    sums[3] + P[c + 3 * PEND_COLS])
+            ext = _quiet_extremes(ext, y1, t1, r0, band)
+        elif t1 - t0 > 0.0:  # (a piece of no length: its end becomes the start, nothing added)
+            _put_metric_rows(F, sums, ext)
+            F[L_FST + F_TPREV], F[L_FST + F_YPREV], F[L_FST + F_DYPREV], F[L_FST + F_DDYPREV] = t0, y0, dy0, ddy0
+            F[L_SPLIT] = 1.0
+            lane_split(F, 1, 0, acc, fst, t1, y1, wl1, wl2, r0)
+            sums, ext = _metric_rows(F)
+            split = F[L_SPLIT]
+    _put_metric_rows(F, sums, ext)
     F[L_SPLIT] = split
     if n > 0:
         t1, y1, wl1, wl2 = _pending_end(P, n)
         F[L_FST + F_TPREV], F[L_FST + F_YPREV], F[L_FST + F_DYPREV], F[L_FST + F_DDYPREV] = t1, y1, wl1, wl2
+
+
+@jit_step
+def _metric_rows(F):
+    """A lone lane's integrals since its last fold (rows L_SUM) and its running extremes (L_EXT), as tuples."""
+    return ((F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3]),
+            (F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4]))
+
+
+@jit_step
+def _put_metric_rows(F, sums, ext):
+    """:func:`_metric_rows`' tuples back into a lone lane's rows."""
+    for j in range(4):
+        F[L_SUM + j] = sums[j]
+    for j in range(5):
+        F[L_EXT + j] = ext[j]
+
+
+@jit_step
+def _quiet_extremes(ext, y1, t1, r0, band):
+    """The running extremes (:data:`EXT_SLOTS`) after a quiet piece that ends at ``wl = y1``, ``t = t1``, as
+    :func:`add_piece` moves them."""
+    wmax, tpeak = (y1, t1) if y1 > ext[0] else (ext[0], ext[1])
+    wmin, tmin = (y1, t1) if y1 < ext[2] else (ext[2], ext[3])
+    return wmax, tpeak, wmin, tmin, (t1 if abs(r0 - y1) > band else ext[4])
 
 
 @jit_step
