@@ -1913,26 +1913,29 @@ def piece_terms(t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0):
 def add_piece(F, W, l, q, quiet, terms, t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0, band):
     """Lane l's metric piece of a step quiet (``q``) or not, tested and integrated by :func:`piece_terms`, into
     its rows: the integrals and extremes of a quiet piece, L_SPLIT for one to split, the next piece's start.
-    Written without branches, so that a block's lanes run it as SIMD vectors."""
+    Written without branches, so that a block's lanes run it as SIMD vectors. A kept value is stored plus 0.0
+    (``x + 0.0`` is ``x``, but for a -0.0, made +0.0): stored as loaded, LLVM made the row's store
+    (and the sums' loads) masked, ``vmaskmovpd``, and a population took 5-7 % longer (README)."""
     pq = q & quiet
     for j in range(4):
-        v = F[(L_SUM + j) * W + l]
-        F[(L_SUM + j) * W + l] = v + terms[j] if pq else v
-    up = pq & (y1 > F[L_EXT * W + l])
-    down = pq & (y1 < F[(L_EXT + 2) * W + l])
+        F[(L_SUM + j) * W + l] = F[(L_SUM + j) * W + l] + (terms[j] if pq else 0.0)
+    wmax, tpeak, wmin, tmin, tlast = (F[L_EXT * W + l], F[(L_EXT + 1) * W + l], F[(L_EXT + 2) * W + l],
+                                      F[(L_EXT + 3) * W + l], F[(L_EXT + 4) * W + l])
+    up = pq & (y1 > wmax)
+    down = pq & (y1 < wmin)
     out = pq & (abs(r0 - y1) > band)
-    F[L_EXT * W + l] = y1 if up else F[L_EXT * W + l]
-    F[(L_EXT + 1) * W + l] = t1 if up else F[(L_EXT + 1) * W + l]
-    F[(L_EXT + 2) * W + l] = y1 if down else F[(L_EXT + 2) * W + l]
-    F[(L_EXT + 3) * W + l] = t1 if down else F[(L_EXT + 3) * W + l]
-    F[(L_EXT + 4) * W + l] = t1 if out else F[(L_EXT + 4) * W + l]
+    F[L_EXT * W + l] = y1 if up else wmax + 0.0
+    F[(L_EXT + 1) * W + l] = t1 if up else tpeak + 0.0
+    F[(L_EXT + 2) * W + l] = y1 if down else wmin + 0.0
+    F[(L_EXT + 3) * W + l] = t1 if down else tmin + 0.0
+    F[(L_EXT + 4) * W + l] = t1 if out else tlast + 0.0
     split = q & (not pq) & (t1 - t0 > 0.0)
     F[L_SPLIT * W + l] = 1.0 if split else 0.0
     moves = q & (not split)  # a piece to split keeps its start for lane_split
-    F[(L_FST + F_TPREV) * W + l] = t1 if moves else t0
-    F[(L_FST + F_YPREV) * W + l] = y1 if moves else y0
-    F[(L_FST + F_DYPREV) * W + l] = wl1 if moves else dy0
-    F[(L_FST + F_DDYPREV) * W + l] = wl2 if moves else ddy0
+    F[(L_FST + F_TPREV) * W + l] = t1 if moves else t0 + 0.0
+    F[(L_FST + F_YPREV) * W + l] = y1 if moves else y0 + 0.0
+    F[(L_FST + F_DYPREV) * W + l] = wl1 if moves else dy0 + 0.0
+    F[(L_FST + F_DDYPREV) * W + l] = wl2 if moves else ddy0 + 0.0
 
 
 # A lane alone (W = 1) defers the metric pieces of its quiet steps, up to N_PEND of them, and then runs their
