@@ -1914,21 +1914,16 @@ def add_piece(F, W, l, q, quiet, terms, t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0,
     """Lane l's metric piece of a step quiet (``q``) or not, tested and integrated by :func:`piece_terms`, into
     its rows: the integrals and extremes of a quiet piece, L_SPLIT for one to split, the next piece's start.
     Written without branches, so that a block's lanes run it as SIMD vectors. A kept value is stored plus 0.0
-    (``x + 0.0`` is ``x``, but for a -0.0, made +0.0): stored as loaded, LLVM made the row's store
-    (and the sums' loads) masked, ``vmaskmovpd``, and a population took 5-7 % longer (README)."""
+    (``x + 0.0`` is ``x``, but for a -0.0, made +0.0): stored as loaded, LLVM made the row's store (and the
+    sums' loads) masked, ``vmaskmovpd``, which is slow on this processor (README)."""
     pq = q & quiet
     for j in range(4):
         F[(L_SUM + j) * W + l] = F[(L_SUM + j) * W + l] + (terms[j] if pq else 0.0)
-    wmax, tpeak, wmin, tmin, tlast = (F[L_EXT * W + l], F[(L_EXT + 1) * W + l], F[(L_EXT + 2) * W + l],
-                                      F[(L_EXT + 3) * W + l], F[(L_EXT + 4) * W + l])
-    up = pq & (y1 > wmax)
-    down = pq & (y1 < wmin)
-    out = pq & (abs(r0 - y1) > band)
-    F[L_EXT * W + l] = y1 if up else wmax + 0.0
-    F[(L_EXT + 1) * W + l] = t1 if up else tpeak + 0.0
-    F[(L_EXT + 2) * W + l] = y1 if down else wmin + 0.0
-    F[(L_EXT + 3) * W + l] = t1 if down else tmin + 0.0
-    F[(L_EXT + 4) * W + l] = t1 if out else tlast + 0.0
+    ext = (F[L_EXT * W + l], F[(L_EXT + 1) * W + l], F[(L_EXT + 2) * W + l], F[(L_EXT + 3) * W + l],
+           F[(L_EXT + 4) * W + l])
+    moved = _quiet_extremes(ext, y1, t1, r0, band)
+    for j in range(5):
+        F[(L_EXT + j) * W + l] = moved[j] if pq else ext[j] + 0.0
     split = q & (not pq) & (t1 - t0 > 0.0)
     F[L_SPLIT * W + l] = 1.0 if split else 0.0
     moves = q & (not split)  # a piece to split keeps its start for lane_split
@@ -2033,8 +2028,8 @@ def _put_metric_rows(F, sums, ext):
 
 @jit_step
 def _quiet_extremes(ext, y1, t1, r0, band):
-    """The running extremes (:data:`EXT_SLOTS`) after a quiet piece that ends at ``wl = y1``, ``t = t1``, as
-    :func:`add_piece` moves them."""
+    """The running extremes (:data:`EXT_SLOTS`) after a quiet piece that ends at ``wl = y1``, ``t = t1``: the
+    peak and its time, the minimum and its time, the last exit from the band."""
     wmax, tpeak = (y1, t1) if y1 > ext[0] else (ext[0], ext[1])
     wmin, tmin = (y1, t1) if y1 < ext[2] else (ext[2], ext[3])
     return wmax, tpeak, wmin, tmin, (t1 if abs(r0 - y1) > band else ext[4])
