@@ -469,11 +469,54 @@ N_SAMPLES = 8  # intervals of the sampled search of a guard's first crossing
 PTS = 16  # the search's work (Lane.pts): points, values and slopes in rows of PTS >= N_SAMPLES + 1 entries
 
 
-@jit_step
-def _horner9(v, x, c):
-    """One Horner step ``v x + c`` of nine recurrences at once (tuples: registers)."""
-    return (v[0] * x[0] + c, v[1] * x[1] + c, v[2] * x[2] + c, v[3] * x[3] + c, v[4] * x[4] + c, v[5] * x[5] + c,
-            v[6] * x[6] + c, v[7] * x[7] + c, v[8] * x[8] + c)
+N_POINT_VECS = 3  # the sampled search's points in SIMD vectors of VEC (the last one's spare lanes at dmax)
+assert N_SAMPLES + 1 <= N_POINT_VECS * VEC <= PTS, "the search's points fill whole vectors of its rows"
+
+
+@intrinsic
+def _horner_points(typingctx, coef, K, pts):
+    """:func:`_poly_at`'s recurrences, emitted as SIMD vectors of VEC points (``llvm.fma.v4f64``): per degree,
+    ``v = v x + c_k`` and ``d = d x + k c_k`` for every point, each lane the scalar fused multiply-add of
+    :func:`_poly_fd` (the same bits). The values are carried in registers from degree to degree."""
+    def codegen(context, builder, sig, args):
+        f64, i64 = ir.DoubleType(), ir.IntType(64)
+        vt = ir.VectorType(f64, VEC)
+        fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt] * 3), f"llvm.fma.v{VEC}f64")
+        cptr = context.make_array(sig.args[0])(context, builder, args[0]).data
+        pptr = context.make_array(sig.args[2])(context, builder, args[2]).data
+        K_ = context.cast(builder, args[1], sig.args[1], types.int64)
+
+        def row(off):  # pts[off:off + VEC] as a vector's address
+            return builder.bitcast(builder.gep(pptr, [ir.Constant(i64, off)]), vt.as_pointer())
+
+        def splat(x):
+            v = builder.insert_element(ir.Constant(vt, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+            return builder.shuffle_vector(v, ir.Constant(vt, ir.Undefined), ir.Constant(ir.VectorType(ir.IntType(32), VEC), [0] * VEC))
+
+        def coef_at(k):
+            return builder.load(builder.gep(cptr, [k]))
+
+        def step(slots, c):  # slot = slot x + c, every vector of points
+            for slot, x in zip(slots, xs):
+                builder.store(builder.call(fma, [builder.load(slot), x, c]), slot)
+
+        xs = [builder.load(row(VEC * j), align=8) for j in range(N_POINT_VECS)]
+        top = coef_at(K_)
+        v = [cgutils.alloca_once_value(builder, splat(top)) for _ in xs]  # promoted to registers by LLVM
+        d = [cgutils.alloca_once_value(builder, splat(builder.fmul(builder.sitofp(K_, f64), top))) for _ in xs]
+        with cgutils.for_range_slice(builder, builder.sub(K_, ir.Constant(i64, 1)), ir.Constant(i64, 0),
+                                     ir.Constant(i64, -1), inc=False) as (k, _):
+            ck = coef_at(k)
+            step(v, splat(ck))
+            step(d, splat(builder.fmul(builder.sitofp(k, f64), ck)))
+        with builder.if_then(builder.icmp_signed(">", K_, ir.Constant(i64, 0))):
+            step(v, splat(coef_at(ir.Constant(i64, 0))))
+        for j in range(N_POINT_VECS):
+            builder.store(builder.load(v[j]), row(PTS + VEC * j), align=8)
+            builder.store(builder.load(d[j]), row(2 * PTS + VEC * j), align=8)
+        return context.get_dummy_value()
+
+    return types.void(coef, K, pts), codegen
 
 
 @jit_step
@@ -481,27 +524,15 @@ def _poly_at(coef, K, pts):
     """p and p' at the N_SAMPLES + 1 points ``pts[:N_SAMPLES + 1]`` into the rows ``pts[PTS:]`` and ``pts[2 PTS:]``.
 
     The recurrences of the points run side by side: one after the other, each
-    is a chain of K dependent multiply-adds (K is 27 in the play), and the
-    search's time was that latency. They are carried in tuples (registers):
-    through ``pts``, each degree waited for the last one's stores. Each point
+    is a chain of K dependent multiply-adds (K is about 30 in the play), and
+    the search's time was that latency. They run as SIMD vectors of points
+    (:func:`_horner_points`): numba's scalar code for the nine points' pairs of
+    recurrences, carried in tuples, spilled its registers (README). Each point
     gets the same operations as :func:`_poly_fd`, so the same bits.
     """
-    x = (pts[0], pts[1], pts[2], pts[3], pts[4], pts[5], pts[6], pts[7], pts[8])
-    c = coef[K]
-    cd = K * coef[K]
-    v = (c, c, c, c, c, c, c, c, c)
-    d = (cd, cd, cd, cd, cd, cd, cd, cd, cd)
-    for k in range(K - 1, 0, -1):  # the value's and the slope's recurrences side by side as well
-        v = _horner9(v, x, coef[k])
-        d = _horner9(d, x, k * coef[k])
-    if K > 0:
-        v = _horner9(v, x, coef[0])
-    for q in range(N_SAMPLES + 1):
-        pts[PTS + q] = v[q]
-        pts[2 * PTS + q] = d[q]
-
-
-assert N_SAMPLES + 1 == 9, "_poly_at carries nine points"
+    for q in range(N_SAMPLES + 1, N_POINT_VECS * VEC):
+        pts[q] = pts[N_SAMPLES]
+    _horner_points(coef, K, pts)
 
 
 @jit_step
@@ -1822,7 +1853,8 @@ def _emit_quiet_flags(c, reg_base, jr, t_echo, smooth_at, bound, may_be_quiet):
     turn = b.and_(q, b.or_(*turns))
     c.store(L_Q, b.select(q, one, zero))
     c.store(L_TURN, b.select(turn, one, zero))
-    c.store(L_STALE, b.select(b.and_(q, b.not_(turn)), one, c.load(L_STALE)))
+    # a kept flag plus 0.0, as in add_piece: stored as loaded, the row's store was a masked one (vmaskmovpd)
+    c.store(L_STALE, b.select(b.and_(q, b.not_(turn)), one, b.fadd(c.load(L_STALE), zero)))
     busy = b.select(b.and_(live, b.not_(q)), one, zero)
     return busy if c.n == 1 else functools.reduce(b.fadd, [c.element(busy, i) for i in range(c.n)])
 

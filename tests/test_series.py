@@ -76,3 +76,18 @@ def test_the_series_stops_early_once_the_plays_stiff_mode_has_died_out(maps):
     stiff = [kernel.series(M.A, M.B, M.c, M.K, PLAY, _state(rng, stiff=True), h, X) for _ in range(20)]
     assert max(quiet) < M.K[PLAY] - 5  # the slot's degree (27) is set by the stiff mode alone
     assert min(stiff) > max(quiet)
+
+
+@pytest.mark.parametrize("K", [0, 1, 2, 5, 13, 16, 30, 33])
+def test_the_sampled_search_takes_each_point_as_newton_does(K):
+    """``kernel._poly_at`` runs the search's nine points as SIMD vectors; each point's value and slope must be the
+    bits that ``kernel._poly_fd`` (the root polish) gives it alone, so that a bracket holds for both."""
+    rng = np.random.default_rng(K)
+    coef = np.zeros(40)
+    coef[:K + 1] = rng.normal(size=K + 1) * 3.0 ** -np.arange(K + 1)
+    pts = np.full(3 * kernel.PTS, np.nan)
+    pts[:kernel.N_SAMPLES + 1] = np.sort(rng.uniform(-0.2, 1.2, kernel.N_SAMPLES + 1))
+    kernel._poly_at(coef, K, pts)
+    for q in range(kernel.N_SAMPLES + 1):
+        v, d = kernel._poly_fd(coef, K, pts[q])
+        assert (pts[kernel.PTS + q], pts[2 * kernel.PTS + q]) == (v, d), q
