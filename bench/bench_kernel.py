@@ -81,7 +81,7 @@ def _series_loop(M, s, z, h, X, n):
     t = 0.0
     for _ in range(n):
         z[0] += 1e-15  # a new input each pass, so nothing is hoisted
-        K = kernel.series(M, s, z, h, X)
+        K = kernel.series(M.A, M.B, M.c, M.K, s, z, h, X)
         t += X[K, 0]
     return t
 
@@ -120,7 +120,7 @@ def slow_pieces(M, h):
     rows = []
     for s in range(3):
         _series_loop(M, s, z, h, X, 10)
-        K = int(kernel.series(M, s, z, h, X))  # this state's degree, at most the slot's M.K[s]
+        K = int(kernel.series(M.A, M.B, M.c, M.K, s, z, h, X))  # this state's degree, at most the slot's M.K[s]
         for piece, fn, args in (("Taylor series", _series_loop, (M, s, z, h, X)),
                                 ("switch search", _locate_loop, (M, s, X, K, coef, pts)),
                                 ("advance", _advance_loop, (X, K, z, out))):
