@@ -261,7 +261,6 @@ class Maps(NamedTuple):
     WLB: np.ndarray  # (S, 2)
     WLc: np.ndarray  # (S,)
     slot_rows: np.ndarray  # (S, N_SLOT_ROWS) a lane's rows of each slot, in F's order (slot_rows, load_slot)
-    series_cols: np.ndarray  # (S, 2, NX, 2 VEC) the columns of A and of A A, padded (series_columns, _free_terms)
 
 
 class Rows(NamedTuple):
@@ -470,18 +469,6 @@ N_SAMPLES = 8  # intervals of the sampled search of a guard's first crossing
 PTS = 16  # the search's work (Lane.pts): points, values and slopes in rows of PTS >= N_SAMPLES + 1 entries
 
 
-def _splat(builder, x, n):
-    """Emitted code: the scalar ``x`` (a double or a boolean) in every lane of a vector of n."""
-    ty = ir.VectorType(x.type, n)
-    v = builder.insert_element(ir.Constant(ty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
-    return _lanes(builder, v, [0] * n)
-
-
-def _lanes(builder, v, idx):
-    """Emitted code: the vector of ``v``'s lanes ``idx``."""
-    return builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(ir.IntType(32), len(idx)), idx))
-
-
 N_POINT_VECS = 3  # the sampled search's points in SIMD vectors of VEC (the last one's spare lanes at dmax)
 assert N_SAMPLES + 1 <= N_POINT_VECS * VEC <= PTS, "the search's points fill whole vectors of its rows"
 
@@ -503,7 +490,8 @@ def _horner_points(typingctx, coef, K, pts):
             return builder.bitcast(builder.gep(pptr, [ir.Constant(i64, off)]), vt.as_pointer())
 
         def splat(x):
-            return _splat(builder, x, VEC)
+            v = builder.insert_element(ir.Constant(vt, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+            return builder.shuffle_vector(v, ir.Constant(vt, ir.Undefined), ir.Constant(ir.VectorType(ir.IntType(32), VEC), [0] * VEC))
 
         def coef_at(k):
             return builder.load(builder.gep(cptr, [k]))
@@ -776,26 +764,26 @@ def _set_piece(pdat, ip, length, H5, h, z, tmp):
 
 
 @jit_step
-def series(M, s, z, h, X):
+def series(A, B, c, K, s, z, h, X):
     """Taylor coefficients ``X[k]`` of the state in powers of the step fraction, from z, in mode slot s.
 
     ``x(sigma) = sum_k X[k] sigma^k`` is the exact solution in the step
     (``exp(M h sigma) z`` of :mod:`study.discretise`), by its recurrence
     ``(k + 1) X[k+1] = h (A X[k] + B U[k] + c [k = 0])`` with ``U[k]`` the inputs'
-    quintic coefficients in z: ``36 K`` multiply-adds (:func:`_free_terms`), the rows of the augmented
+    quintic coefficients in z: ``36 K`` multiply-adds, the rows of the augmented
     map are never formed. Returns the degree: ``K[s]`` at most (every term of the slot's map below
     ``discretise.TAYLOR_TOL`` over a whole step), less where this z's own terms fall below ``TAYLOR_TOL``
     of its largest entry two in a row once the inputs have entered (the play's stiff mode, theta_d -
     theta_b relaxing at k/c, sets the slot's degree, but has died out a few steps after a switch).
     """
-    Ks = M.K[s]
+    Ks = K[s]
     scale = 0.0
     for i in range(NZ):
         scale = max(scale, abs(z[i]))
     for i in range(NX):
         X[0, i] = z[i]
-    last = _input_terms(M.A, M.B, M.c, s, z, X, min(NC, Ks), h, True)
-    return _free_terms(M.series_cols[s], X, NC, Ks, h, TAYLOR_TOL * scale, last) if Ks > NC else Ks
+    last = _input_terms(A, B, c, s, z, X, min(NC, Ks), h, True)
+    return _free_terms(A[s], X, NC, Ks, h, TAYLOR_TOL * scale, last) if Ks > NC else Ks
 
 
 @jit_step
@@ -831,161 +819,39 @@ def _input_terms(A, B, c, s, z, X, n, h, with_c):
     return top
 
 
-def series_columns(A: np.ndarray) -> np.ndarray:
-    """:attr:`Maps.series_cols` of the slots' matrices A (S, NX, NX): for each slot, the columns of A and of
-    A A, each padded with zeros to 2 VEC rows (two SIMD vectors)."""
-    cols = np.zeros((A.shape[0], 2, NX, 2 * VEC))
-    cols[:, 0, :, :NX] = A.transpose(0, 2, 1)
-    cols[:, 1, :, :NX] = (A @ A).transpose(0, 2, 1)
-    return cols
-
-
-class _SeriesCode:
-    """Emitted code of :func:`_free_terms`: a term of the series as two SIMD vectors of VEC entries (the state's
-    NX, then zeros), its products with a slot's columns (:attr:`Maps.series_cols`)."""
-
-    def __init__(self, context, builder, sig, args):
-        self.b = builder
-        self.vt = ir.VectorType(ir.DoubleType(), VEC)
-        self.half = ir.VectorType(ir.DoubleType(), NX - VEC)
-        self.fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(self.vt, [self.vt] * 3),
-                                                  f"llvm.fma.v{VEC}f64")
-        self.fabs = cgutils.get_or_insert_function(builder.module, ir.FunctionType(self.vt, [self.vt]),
-                                                   f"llvm.fabs.v{VEC}f64")
-        self.cols = context.make_array(sig.args[0])(context, builder, args[0]).data
-        self.X = context.make_array(sig.args[1])(context, builder, args[1]).data
-
-    def _ptr(self, base, index, ty):
-        return self.b.bitcast(self.b.gep(base, [index]), ty.as_pointer())
-
-    def _i(self, v):
-        return ir.Constant(ir.IntType(64), v)
-
-    def load_term(self, k):
-        """Row k of X: entries 0 .. VEC - 1, and the rest padded with zeros."""
-        row = self.b.mul(k, self._i(NX))
-        lo = self.b.load(self._ptr(self.X, row, self.vt), align=8)
-        rest = self.b.load(self._ptr(self.X, self.b.add(row, self._i(VEC)), self.half), align=8)
-        zero = ir.Constant(self.half, None)
-        return lo, self.b.shuffle_vector(rest, zero, ir.Constant(ir.VectorType(ir.IntType(32), VEC), [0, 1, 2, 3]))
-
-    def store_term(self, k, x):
-        row = self.b.mul(k, self._i(NX))
-        self.b.store(x[0], self._ptr(self.X, row, self.vt), align=8)
-        self.b.store(_lanes(self.b, x[1], list(range(NX - VEC))), self._ptr(self.X, self.b.add(row, self._i(VEC)), self.half),
-                     align=8)
-
-    def _col(self, m, j, part):
-        return self.b.load(self._ptr(self.cols, self._i((m * NX + j) * 2 * VEC + part * VEC), self.vt), align=8)
-
-    def _add(self, a, b):  # flagged "contract" only: numba's fast-math pass leaves it, and LLVM keeps the tree
-        return self.b.fadd(a, b, flags=("contract",))
-
-    def product(self, m, x, fac):
-        """``fac`` times matrix m (0: A, 1: A A) times the term ``x``: for each vector of rows, the columns'
-        products in three pairs, summed as a tree (depth four, where one chain of six multiply-adds is six)."""
-        xs = [_lanes(self.b, x[j // VEC], [j % VEC] * VEC) for j in range(NX)]
-        out = []
-        for part in range(2):
-            pairs = [self.b.call(self.fma, [self._col(m, j + 1, part), xs[j + 1], self.b.fmul(self._col(m, j, part), xs[j])])
-                     for j in range(0, NX, 2)]
-            out.append(self.b.fmul(self._add(self._add(pairs[0], pairs[1]), pairs[2]), fac))
-        return out
-
-    def top(self, x):
-        """The largest magnitude of the term's NX entries (as ``max``: a NaN entry is passed over)."""
-        a = [self.b.call(self.fabs, [v]) for v in x]
-        m = self._max(a[0], a[1])
-        for idx in ([2, 3, 2, 3], [1, 1, 1, 1]):
-            m = self._max(m, _lanes(self.b, m, idx))
-        return self.b.extract_element(m, ir.Constant(ir.IntType(32), 0))
-
-    def _max(self, a, b):
-        return self.b.select(self.b.fcmp_ordered(">", b, a), b, a)
-
-
-@intrinsic
-def _free_terms_code(typingctx, cols, X, k0, Ks, h, cut, last):
-    """:func:`_free_terms`, emitted (:class:`_SeriesCode`)."""
-    assert cols.layout == "C" and X.layout == "C", "the series' arrays are C-contiguous"
-
-    def codegen(context, builder, sig, args):
-        c = _SeriesCode(context, builder, sig, args)
-        i64, f64 = ir.IntType(64), ir.DoubleType()
-        k0_, Ks_ = (context.cast(builder, v, t, types.int64) for v, t in zip(args[2:4], sig.args[2:4]))
-        h_, cut_, last_ = (context.cast(builder, v, t, types.float64) for v, t in zip(args[4:], sig.args[4:]))
-        one = ir.Constant(i64, 1)
-        degree = cgutils.alloca_once_value(builder, Ks_)
-        fn = builder.function
-        done = fn.append_basic_block("ft.done")
-        loop = fn.append_basic_block("ft.loop")
-        body = fn.append_basic_block("ft.body")
-        latch = fn.append_basic_block("ft.latch")
-        stop = fn.append_basic_block("ft.stop")
-
-        def splat(x):
-            return _splat(builder, x, VEC)
-
-        def cut_reached(x, last_top):
-            top = c.top(x)
-            return top, builder.fcmp_ordered("<=", builder.fadd(top, last_top), cut_)
-
-        # the first term past k0 from A: (k0 + 1) X[k0 + 1] = h A X[k0]
-        with builder.if_then(builder.icmp_signed("<", k0_, Ks_)):
-            x0 = c.load_term(k0_)
-            k1 = builder.add(k0_, one)
-            x1 = c.product(0, x0, splat(builder.fdiv(h_, builder.sitofp(k1, f64))))
-            c.store_term(k1, x1)
-            top1, reached = cut_reached(x1, last_)
-            entry = builder.basic_block
-            builder.cbranch(reached, stop, loop)
-            # then two chains side by side: k (k + 1) X[k + 1] = h^2 A A X[k - 1]
-            builder.position_at_end(loop)
-            k = builder.phi(i64)
-            prev = [builder.phi(c.vt) for _ in range(2)]
-            cur = [builder.phi(c.vt) for _ in range(2)]
-            last_top = builder.phi(f64)
-            builder.cbranch(builder.icmp_signed("<", k, Ks_), body, done)
-            builder.position_at_end(body)
-            kn = builder.add(k, one)
-            fac = builder.fdiv(builder.fmul(h_, h_), builder.fmul(builder.sitofp(k, f64), builder.sitofp(kn, f64)))
-            nxt = c.product(1, prev, splat(fac))
-            c.store_term(kn, nxt)
-            top, reached = cut_reached(nxt, last_top)
-            builder.cbranch(reached, stop, latch)
-            builder.position_at_end(latch)
-            builder.branch(loop)
-            for phi, a, b in zip([k, *prev, *cur, last_top], [k1, *x0, *x1, top1], [kn, *cur, *nxt, top]):
-                phi.add_incoming(a, entry)
-                phi.add_incoming(b, latch)
-            builder.position_at_end(stop)
-            kstop = builder.phi(i64)
-            kstop.add_incoming(k1, entry)
-            kstop.add_incoming(kn, body)
-            builder.store(kstop, degree)
-            builder.branch(done)
-            builder.position_at_end(done)
-        return builder.load(degree)
-
-    return types.int64(cols, X, k0, Ks, h, cut, last), codegen
+@jit_step
+def _row_term(a, i, x, inv):
+    """Entry i of the next free term, ``inv A x``."""
+    v = 0.0
+    for j in range(NX):
+        v += a[i, j] * x[j]
+    return v * inv
 
 
 @jit_step
-def _free_terms(cols, X, k0, Ks, h, cut, last):
+def _free_terms(a, X, k0, Ks, h, cut, last):
     """The series' terms from degree ``k0`` on, past the inputs' degree: ``(k + 1) X[k+1] = h A X[k]``; two
     negligible terms in a row (below ``cut``) end it. Returns the degree.
 
-    ``cols``: the slot's :attr:`Maps.series_cols`. Each term waits for the last
-    one's product with A: as numba's scalar code, carried in tuples, 36
-    multiply-adds a term and about 27 cycles. Emitted as SIMD vectors
-    (:func:`_free_terms_code`), from the second term on as two chains side by
-    side, ``k (k + 1) X[k+1] = h^2 A A X[k-1]``: a term waits for the one
-    before the last (README).
+    The term is carried in a tuple (registers) from one degree to the next: read back from X, each degree
+    waited for its own stores (about 20 % of the series' time).
     """
-    return _free_terms_code(cols, X, k0, Ks, h, cut, last)
+    x = (X[k0, 0], X[k0, 1], X[k0, 2], X[k0, 3], X[k0, 4], X[k0, 5])  # NX entries, written out (a tuple)
+    for k in range(k0, Ks):
+        inv = h / (k + 1)
+        x = (_row_term(a, 0, x, inv), _row_term(a, 1, x, inv), _row_term(a, 2, x, inv), _row_term(a, 3, x, inv),
+             _row_term(a, 4, x, inv), _row_term(a, 5, x, inv))
+        top = 0.0
+        for i in range(NX):
+            X[k + 1, i] = x[i]
+            top = max(top, abs(x[i]))
+        if top + last <= cut:
+            return k + 1
+        last = top
+    return Ks
 
 
-assert NX == 6 and NX - VEC == 2, "_SeriesCode holds a term in two vectors of four"
+assert NX == 6, "_free_terms writes the state's six entries out"
 
 
 @jit_step
@@ -1182,7 +1048,7 @@ def slow_step(M, S, C, lane, k, ja, jb, dmax, acc, rec):
     while True:
         end_piece = min(lane.bp[ip] if ip < nb_ else dmax, dmax)
         rem = end_piece - sigma
-        K = series(M, ist[S_MODE], z, h, lane.X)
+        K = series(M.A, M.B, M.c, M.K, ist[S_MODE], z, h, lane.X)
         best, gi = (-1.0, -1)
         if rem > 0.0:
             best, gi = locate_switch(M.G, M.g0, M.ng, ist[S_MODE], lane.X, K, rem, lane.coef, lane.pts)
@@ -1259,7 +1125,7 @@ def _kink_response(M, s, D, h, cut, delta, X, out):
     for i in range(NX):
         X[0, i] = 0.0
     last = _input_terms(A, M.B, M.c, s, D, X, min(NC, Ks), h, False)
-    _state_at(X, _free_terms(M.series_cols[s], X, NC, Ks, h, cut, last) if Ks > NC else Ks, delta, out)
+    _state_at(X, _free_terms(A[s], X, NC, Ks, h, cut, last) if Ks > NC else Ks, delta, out)
 
 
 @jit_step
@@ -1736,7 +1602,12 @@ class _LaneCode:
 
     def splat(self, x):
         """The scalar ``x`` (a double or a boolean) in every lane."""
-        return x if self.n == 1 else _splat(self.builder, x, self.n)
+        if self.n == 1:
+            return x
+        ty = ir.VectorType(x.type, self.n)
+        v = self.builder.insert_element(ir.Constant(ty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+        return self.builder.shuffle_vector(v, ir.Constant(ty, ir.Undefined),
+                                           ir.Constant(ir.VectorType(ir.IntType(32), self.n), [0] * self.n))
 
     def fabs(self, v):
         name = "llvm.fabs.f64" if self.n == 1 else f"llvm.fabs.v{self.n}f64"

@@ -60,7 +60,7 @@ def test_the_series_over_a_step_is_the_exact_map(maps, slot, stiff):
     X = np.zeros((int(M.K.max()) + 1, N))
     for _ in range(20):
         z = _state(rng, stiff)
-        K = kernel.series(M, slot, z, h, X)
+        K = kernel.series(M.A, M.B, M.c, M.K, slot, z, h, X)
         assert 1 <= K <= M.K[slot]
         x1 = X[:K + 1].sum(axis=0)
         exact = (E @ z)[:N]
@@ -72,8 +72,8 @@ def test_the_series_stops_early_once_the_plays_stiff_mode_has_died_out(maps):
     M, h = maps
     rng = np.random.default_rng(3)
     X = np.zeros((int(M.K.max()) + 1, N))
-    quiet = [kernel.series(M, PLAY, _state(rng, stiff=False), h, X) for _ in range(20)]
-    stiff = [kernel.series(M, PLAY, _state(rng, stiff=True), h, X) for _ in range(20)]
+    quiet = [kernel.series(M.A, M.B, M.c, M.K, PLAY, _state(rng, stiff=False), h, X) for _ in range(20)]
+    stiff = [kernel.series(M.A, M.B, M.c, M.K, PLAY, _state(rng, stiff=True), h, X) for _ in range(20)]
     assert max(quiet) < M.K[PLAY] - 5  # the slot's degree (27) is set by the stiff mode alone
     assert min(stiff) > max(quiet)
 
