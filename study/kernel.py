@@ -469,6 +469,13 @@ N_SAMPLES = 8  # intervals of the sampled search of a guard's first crossing
 PTS = 16  # the search's work (Lane.pts): points, values and slopes in rows of PTS >= N_SAMPLES + 1 entries
 
 
+def _splat(builder, x, n):
+    """Emitted code: the scalar ``x`` (a double or a boolean) in every lane of a vector of n."""
+    ty = ir.VectorType(x.type, n)
+    v = builder.insert_element(ir.Constant(ty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+    return builder.shuffle_vector(v, ir.Constant(ty, ir.Undefined), ir.Constant(ir.VectorType(ir.IntType(32), n), [0] * n))
+
+
 N_POINT_VECS = 3  # the sampled search's points in SIMD vectors of VEC (the last one's spare lanes at dmax)
 assert N_SAMPLES + 1 <= N_POINT_VECS * VEC <= PTS, "the search's points fill whole vectors of its rows"
 
@@ -490,8 +497,7 @@ def _horner_points(typingctx, coef, K, pts):
             return builder.bitcast(builder.gep(pptr, [ir.Constant(i64, off)]), vt.as_pointer())
 
         def splat(x):
-            v = builder.insert_element(ir.Constant(vt, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
-            return builder.shuffle_vector(v, ir.Constant(vt, ir.Undefined), ir.Constant(ir.VectorType(ir.IntType(32), VEC), [0] * VEC))
+            return _splat(builder, x, VEC)
 
         def coef_at(k):
             return builder.load(builder.gep(cptr, [k]))
@@ -1602,12 +1608,7 @@ class _LaneCode:
 
     def splat(self, x):
         """The scalar ``x`` (a double or a boolean) in every lane."""
-        if self.n == 1:
-            return x
-        ty = ir.VectorType(x.type, self.n)
-        v = self.builder.insert_element(ir.Constant(ty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
-        return self.builder.shuffle_vector(v, ir.Constant(ty, ir.Undefined),
-                                           ir.Constant(ir.VectorType(ir.IntType(32), self.n), [0] * self.n))
+        return x if self.n == 1 else _splat(self.builder, x, self.n)
 
     def fabs(self, v):
         name = "llvm.fabs.f64" if self.n == 1 else f"llvm.fabs.v{self.n}f64"
