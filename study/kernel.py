@@ -485,6 +485,8 @@ def _horner_points(typingctx, coef, K, pts):
     """:func:`_poly_at`'s recurrences, emitted as SIMD vectors of VEC points (``llvm.fma.v4f64``): per degree,
     ``v = v x + c_k`` and ``d = d x + k c_k`` for every point, each lane the scalar fused multiply-add of
     :func:`_poly_fd` (the same bits). The values are carried in registers from degree to degree."""
+    assert coef.layout == "C" and pts.layout == "C" and coef.ndim == pts.ndim == 1, "contiguous vectors"
+
     def codegen(context, builder, sig, args):
         f64, i64 = ir.DoubleType(), ir.IntType(64)
         vt = ir.VectorType(f64, VEC)
