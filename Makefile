@@ -8,7 +8,7 @@ export NUMBA_CACHE_DIR := $(CURDIR)/.cache/numba
 export MPLBACKEND := Agg
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test test-fast lint bench profile lock clean report clean-report
+.PHONY: help setup test test-fast lint bench profile ab lock clean report clean-report
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_.-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/^([^:]+):.*## (.*)/  \1\t\2/' | expand -t 18
@@ -74,6 +74,13 @@ PROFILE ?= pop40
 ANNOTATE ?= 0
 profile: $(STAMP) ## where the exact engine's time goes, sampled by perf (Linux; PROFILE=pop40|pop40-none|ga|one, ANNOTATE=N: the hottest instructions of N functions; about 2 min)
 	$(PY) bench/profile_kernel.py --workload $(PROFILE) --annotate $(ANNOTATE)
+
+A ?= HEAD~1
+B ?= HEAD
+WORKLOAD ?= pop40
+ROUNDS ?= 8
+ab: $(STAMP) ## two versions of the engine timed in turn (A, B: git revisions or folders; WORKLOAD=pop40|pop40-none|one, ROUNDS=8; 4-6 min)
+	$(PY) bench/ab_kernel.py --a $(A) --b $(B) --workload $(WORKLOAD) --rounds $(ROUNDS)
 
 # ---------------------------------------------------------------------------------------------------------------
 # The report: model file and code -> campaigns -> tables -> figures -> report.md / report.html.
