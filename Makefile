@@ -79,7 +79,7 @@ A ?= HEAD~1
 B ?= HEAD
 WORKLOAD ?= pop40
 ROUNDS ?= 8
-ab: $(STAMP) ## two versions of the engine timed in turn (A, B: git revisions or folders; WORKLOAD=pop40|pop40-none|one, ROUNDS=8; 4-6 min)
+ab: $(STAMP) ## two versions of the engine timed in turn (A, B: git revisions or folders; WORKLOAD=pop40|pop40-none|ga|one, ROUNDS=8; 4-6 min)
 	$(PY) bench/ab_kernel.py --a $(A) --b $(B) --workload $(WORKLOAD) --rounds $(ROUNDS)
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -11,9 +11,11 @@ each round's two times (B over A) is the figure to read; the minimum over
 the rounds is each version's own time (the host adds its load, never takes
 it away).
 
-Workloads: ``pop40`` (40 gain sets within +-30 % of Table 3, ``pi``,
-physical backlash, ``run_many``), ``pop40-none`` (the same without backlash:
-the quiet steps), ``one`` (Table 3's gains alone, ``run_many``).
+The workloads are ``bench/profile_kernel.py``'s (``workload``): ``pop40`` (40
+gain sets within +-30 % of Table 3, ``pi``, physical backlash, ``run_many``),
+``pop40-none`` (the same without backlash: the quiet steps), ``ga`` (Table-2
+GA runs, seeds 0 and 1 in turn), ``one`` (Table 3's gains alone). Times are
+a pass of the workload's, in ms.
 
 Example::
 
@@ -32,27 +34,23 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-WORKLOADS = ("pop40", "pop40-none", "one")
+sys.path.insert(0, str(ROOT / "bench"))
+from profile_kernel import WORKLOADS  # noqa: E402  (the workloads are profile_kernel's: pop40, pop40-none, ga, one)
 
-# what one run of a version does: its own study package, the workload repeated, the best time a simulation (us)
+# one run of a version: its own study package, profile_kernel's workload (one pass compiles or loads the
+# kernel), then its best pass, ms
 _RUN = """
 import json, sys, time
-import numpy as np
-import study
-from study import engine
-model = study.load_model()
-g = np.array(model.published_gains)
-workload, reps = sys.argv[1], int(sys.argv[2])
-G = g[None, :] if workload == "one" else g * np.random.default_rng(2024).uniform(0.7, 1.3, (40, 4))
-sc = study.Scenario.from_model(model, variant="pi", backlash_model="none" if workload == "pop40-none" else "physical")
-engine.use_cached_kernel()
-engine.ExactEngine.run_many(model, sc, G)
+sys.path.insert(0, sys.argv[3])
+from profile_kernel import workload
+run = workload(sys.argv[1])
+run()
 best = float("inf")
-for _ in range(reps):
+for _ in range(int(sys.argv[2])):
     t0 = time.perf_counter()
-    engine.ExactEngine.run_many(model, sc, G)
+    run()
     best = min(best, time.perf_counter() - t0)
-print(json.dumps({"us": best / G.shape[0] * 1e6}))
+print(json.dumps({"ms": best * 1e3}))
 """
 
 
@@ -72,15 +70,15 @@ def unpack(version: str, into: Path) -> Path:
 
 
 def run(tree: Path, cache: Path, workload: str, reps: int, core: str | None) -> float:
-    """One run of the workload on version ``tree`` with the numba cache ``cache``: the best time a simulation, us."""
+    """One run of the workload on version ``tree`` with the numba cache ``cache``: its best pass, ms."""
     env = {**os.environ, "PYTHONPATH": str(tree), "NUMBA_CACHE_DIR": str(cache)}
-    cmd = [sys.executable, "-c", _RUN, workload, str(reps)]
+    cmd = [sys.executable, "-c", _RUN, workload, str(reps), str(ROOT / "bench")]
     if core is not None:
         cmd = ["taskset", "-c", core, *cmd]
     out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     if out.returncode != 0:
         raise SystemExit(f"ab_kernel: the run in {tree} failed:\n{out.stderr.strip()}")
-    return json.loads(out.stdout.strip().splitlines()[-1])["us"]
+    return json.loads(out.stdout.strip().splitlines()[-1])["ms"]
 
 
 def summary(a: list[float], b: list[float]) -> dict:
@@ -113,13 +111,13 @@ def main(argv=None) -> None:
         for i in range(args.rounds):
             for name, tree, cache in zip("ab", trees, caches):
                 times[name].append(run(tree, cache, args.workload, args.reps, core))
-            print(f"round {i + 1}: a {times['a'][-1]:.1f} us, b {times['b'][-1]:.1f} us, "
+            print(f"round {i + 1}: a {times['a'][-1]:.2f} ms, b {times['b'][-1]:.2f} ms, "
                   f"b / a {times['b'][-1] / times['a'][-1]:.3f}", flush=True)
     s = summary(times["a"], times["b"])
-    print(f"\n{args.workload}, {args.rounds} rounds, us a simulation:")
+    print(f"\n{args.workload}, {args.rounds} rounds, ms a pass of the workload:")
     print("| version | best | median of the rounds |\n|---|---|---|")
-    print(f"| a ({args.a}) | {s['a_best']:.1f} | {s['a_median']:.1f} |")
-    print(f"| b ({args.b}) | {s['b_best']:.1f} | {s['b_median']:.1f} |")
+    print(f"| a ({args.a}) | {s['a_best']:.2f} | {s['a_median']:.2f} |")
+    print(f"| b ({args.b}) | {s['b_best']:.2f} | {s['b_median']:.2f} |")
     print(f"\nb / a: {s['ratio_median']:.3f} (median of the rounds; {s['ratio_min']:.3f} to {s['ratio_max']:.3f}); "
           f"of the bests {s['ratio_of_bests']:.3f}")
 

@@ -103,7 +103,7 @@ def _functions(library) -> dict:
     return out
 
 
-def _workload(name: str):
+def workload(name: str):
     """A callable running one pass of the workload (the kernel compiled on its first call)."""
     import numpy as np
 
@@ -165,7 +165,7 @@ def _profile(args, cache: str, map_path: str) -> int:
 
     print(f"compiling the kernel in this process ({args.workload}) ...", file=sys.stderr)
     engine.compile_kernel()  # in this process, not in a child: its code and symbols are then at hand
-    run = _workload(args.workload)
+    run = workload(args.workload)
     run()
     library = next(iter(kernel.run_population.overloads.values())).library
     functions = _functions(library)
