@@ -1952,9 +1952,10 @@ def add_piece(F, W, l, q, quiet, terms, t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0,
     (``x + 0.0`` is ``x``, but for a -0.0, made +0.0): stored as loaded, LLVM made the row's store (and the
     sums' loads) masked, ``vmaskmovpd``, which is slow on this processor (README)."""
     pq = q & quiet
-    sums, ext = _metric_rows(F, W, l)
     for j in range(4):
-        F[(L_SUM + j) * W + l] = sums[j] + (terms[j] if pq else 0.0)
+        F[(L_SUM + j) * W + l] = F[(L_SUM + j) * W + l] + (terms[j] if pq else 0.0)
+    ext = (F[L_EXT * W + l], F[(L_EXT + 1) * W + l], F[(L_EXT + 2) * W + l], F[(L_EXT + 3) * W + l],
+           F[(L_EXT + 4) * W + l])
     moved = _quiet_extremes(ext, y1, t1, r0, band)
     for j in range(5):
         F[(L_EXT + j) * W + l] = moved[j] if pq else ext[j] + 0.0
@@ -2019,7 +2020,7 @@ def _add_pending(F, P, n, acc, fst, r0, band):
     lane's rows as :func:`add_piece` adds them, a piece to split by :func:`lane_split`. The integrals and the
     extremes are carried in registers from piece to piece, and F's rows written once: through F, each piece's
     additions waited for the last one's stores (the same additions in the same order: the same bits)."""
-    sums, ext = _metric_rows(F, 1, 0)
+    sums, ext = _metric_rows(F)
     split = F[L_SPLIT]
     for p in range(n):
         t1, y1, wl1, wl2 = _pending_end(P, p + 1)
@@ -2035,7 +2036,7 @@ def _add_pending(F, P, n, acc, fst, r0, band):
             F[L_FST + F_TPREV], F[L_FST + F_YPREV], F[L_FST + F_DYPREV], F[L_FST + F_DDYPREV] = t0, y0, dy0, ddy0
             F[L_SPLIT] = 1.0
             lane_split(F, 1, 0, acc, fst, t1, y1, wl1, wl2, r0)
-            sums, ext = _metric_rows(F, 1, 0)
+            sums, ext = _metric_rows(F)
             split = F[L_SPLIT]
     _put_metric_rows(F, sums, ext)
     F[L_SPLIT] = split
@@ -2045,11 +2046,10 @@ def _add_pending(F, P, n, acc, fst, r0, band):
 
 
 @jit_step
-def _metric_rows(F, W, l):
-    """Lane l's integrals since its last fold (rows L_SUM) and its running extremes (L_EXT), as tuples."""
-    return ((F[L_SUM * W + l], F[(L_SUM + 1) * W + l], F[(L_SUM + 2) * W + l], F[(L_SUM + 3) * W + l]),
-            (F[L_EXT * W + l], F[(L_EXT + 1) * W + l], F[(L_EXT + 2) * W + l], F[(L_EXT + 3) * W + l],
-             F[(L_EXT + 4) * W + l]))
+def _metric_rows(F):
+    """A lone lane's integrals since its last fold (rows L_SUM) and its running extremes (L_EXT), as tuples."""
+    return ((F[L_SUM], F[L_SUM + 1], F[L_SUM + 2], F[L_SUM + 3]),
+            (F[L_EXT], F[L_EXT + 1], F[L_EXT + 2], F[L_EXT + 3], F[L_EXT + 4]))
 
 
 @jit_step
