@@ -1952,7 +1952,7 @@ def add_piece(F, W, l, q, quiet, terms, t0, y0, dy0, ddy0, t1, y1, wl1, wl2, r0,
     (``x + 0.0`` is ``x``, but for a -0.0, made +0.0): stored as loaded, LLVM made the row's store (and the
     sums' loads) masked, ``vmaskmovpd``, which is slow on this processor (README)."""
     pq = q & quiet
-    for j in range(4):
+    for j in range(4):  # read here, not through _metric_rows: read that way, a population was 2.5 % slower (make ab)
         F[(L_SUM + j) * W + l] = F[(L_SUM + j) * W + l] + (terms[j] if pq else 0.0)
     ext = (F[L_EXT * W + l], F[(L_EXT + 1) * W + l], F[(L_EXT + 2) * W + l], F[(L_EXT + 3) * W + l],
            F[(L_EXT + 4) * W + l])
