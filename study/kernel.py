@@ -1428,6 +1428,10 @@ def _layout(*sizes):
 
 # a signal's rows, from L_SIG (a) or L_SIG + SIG_ROWS (b)
 (SG_C, SG_D, SG_CA, SG_CB, SG_CC, SG_CAA, SG_CAB, SG_CAC, SIG_ROWS) = _layout(NX, 1, NX, 2, 1, NX, 2, 1)
+# The quiet step's ends (the guards and their slopes, rows L_GE; the register entries, L_REG) are dot products of
+# F's rows with its end terms: 1, the inputs u at the step's end, their slopes du, the end state xn
+(E_ONE, E_U, E_DU, E_X, N_END_TERMS) = _layout(1, 2, 2, NX)
+N_ENDS = 12  # L_GE's six rows, then the value, slope and curvature of a's register entry, then b's
 # rows of F: the state, its end, the guards at the step's start (g0, g0', g1, g1') and at its end (then a third
 # guard's: its value is wl's curvature, its slope wl's slope); the metric: the piece's start (F_TPREV, F_YPREV,
 # F_DYPREV, F_DDYPREV) and the next echo (F_KNEXT), the quiet pieces' integrals since the lane's last fold
@@ -1436,15 +1440,51 @@ def _layout(*sizes):
 # quiet), a guard's slope turning from rising to falling in the step (1.0: a graze to test); then the lane's rows:
 # its slot's map (Phi, GamH column by column, aff), guards (G, g0, GA, GB, Gc; the third is wl: its value wl'' from
 # WLA, WLc and the inputs' rows WLB, its slope from row 1 of A, B, c: computed in the guards' loop, it runs as SIMD
-# vectors, which a loop of its own did not), and for a then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc
+# vectors, which a loop of its own did not), and for a then b: C, D r0, CA, CB, Cc, CAA, CAB, CAc; last, for a
+# lane alone, those guard and signal rows again, as the matrix of the quiet step's ends (L_END: END_COPY)
 (L_X, L_XN, L_GS, L_GE, L_FST, L_SUM, L_EXT, L_Q, L_SPLIT, L_LIVE, L_STALE, L_TURN, L_PHI,
- L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_WLB, L_SIG, N_LROWS) = _layout(
-    NX, NX, 4, 6, N_FST, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 3 * NX, 3, 3 * NX, 6, 3, 2, 2 * SIG_ROWS)
+ L_GAM, L_AFF, L_G, L_G0, L_GA, L_GB, L_GC, L_WLB, L_SIG, L_END, N_LROWS) = _layout(
+    NX, NX, 4, 6, N_FST, 4, 5, 1, 1, 1, 1, 1, NX * NX, NX * 2 * NC, NX, 3 * NX, 3, 3 * NX, 6, 3, 2, 2 * SIG_ROWS,
+    N_END_TERMS * N_ENDS)
 # rows of the quiet step's emitted code that live in the block's registers, not in F (_register_places): the
 # delayed interval's Hermite data (a then b: value, slope, curvature at its start, then at its end) and the
 # register entries at the step's end (value, slope, curvature of a, then b)
 (L_D, L_REG, _) = (N_LROWS + off for off in _layout(2 * NC, 6))
 N_SLOT_ROWS = L_SIG - L_PHI  # a lane's rows that depend on its mode slot alone (Maps.slot_rows)
+
+
+def _end_chains():
+    """The quiet step's ends as dot products: for each of the N_ENDS ends, its row of F (L_GE + e, or L_REG + e - 6),
+    the row of F it starts from, and its terms ``(row, term)``, a term's index among the end terms (E_U, ...),
+    in the order of their multiply-adds; the third guard is wl: its value wl'' takes the inputs too."""
+    xs = [(j, E_X + j) for j in range(NX)]  # the state's entries: (offset, term)
+    ends = []
+    for g in range(3):
+        wlb = [(L_WLB + q, E_U + q) for q in range(2)] if g == 2 else []
+        ends.append((L_GE + 2 * g, L_G0 + g, wlb + [(L_G + NX * g + j, t) for j, t in xs]))
+        ends.append((L_GE + 2 * g + 1, L_GC + g, [(L_GB + 2 * g + q, E_U + q) for q in range(2)]
+                     + [(L_GA + NX * g + j, t) for j, t in xs]))
+    for sig in range(2):
+        o, r = L_SIG + sig * SIG_ROWS, L_REG + 3 * sig
+        ends.append((r, o + SG_D, [(o + SG_C + j, t) for j, t in xs]))
+        ends.append((r + 1, o + SG_CC, [(o + SG_CB + q, E_U + q) for q in range(2)] + [(o + SG_CA + j, t) for j, t in xs]))
+        ends.append((r + 2, o + SG_CAC, [(o + SG_CAB + q, E_U + q) for q in range(2)]
+                     + [(o + SG_CB + q, E_DU + q) for q in range(2)] + [(o + SG_CAA + j, t) for j, t in xs]))
+    for _, _, terms in ends:
+        assert [t for _, t in terms] == sorted({t for _, t in terms}), "a chain's terms in the end terms' order"
+    return tuple(ends)
+
+
+END_CHAINS = _end_chains()
+# a lane alone holds the ends' rows again as a matrix, term by term (F's row L_END + N_ENDS * term + end): the
+# emitted quiet step computes four ends with one vector multiply-add a term, each end's multiply-adds in its
+# chain's order (a term not in an end's chain is 0 there: ``x + 0 * t`` is ``x`` for a finite t). load_slot
+# copies END_COPY's (to, from) rows and zeroes END_ZERO's (a lane alone shares its block's F, and a block's lanes
+# write all of it)
+END_COPY = np.array([(L_END + e, start) for e, (_, start, _) in enumerate(END_CHAINS)]
+                    + [(L_END + N_ENDS * t + e, row) for e, (_, _, terms) in enumerate(END_CHAINS) for row, t in terms],
+                    dtype=np.int64)
+END_ZERO = np.array(sorted(set(range(L_END, L_END + N_END_TERMS * N_ENDS)) - set(END_COPY[:, 0])), dtype=np.int64)
 L_WL2 = L_GE + 4  # the curvature of wl at the step's end: the third guard's value
 L_WL1 = L_GE + 5  # the slope of wl at the step's end: the third guard's slope
 SUM_SLOTS = (I_ITAE, I_IAE, I_ISE, I_ITSE)
@@ -1511,11 +1551,17 @@ def _put_signal(F, W, l, o, s, C, D, CA, CB, Cc, CAA, CAB, CAc):
 @jit_step
 def load_slot(F, W, l, M, C, s):
     """Lane l's rows for mode slot s (laid out once by :func:`slot_rows`) and its gain set's rows C (at its
-    start and after each switch)."""
+    start and after each switch); a lane alone (W = 1) also its matrix of the ends (rows L_END: END_COPY,
+    END_ZERO)."""
     for r in range(N_SLOT_ROWS):
         F[(L_PHI + r) * W + l] = M.slot_rows[s, r]
     _put_signal(F, W, l, L_SIG, s, C.Ca, C.Dar, C.CaA, C.CaB, C.Cac, C.CaAA, C.CaAB, C.CaAc)
     _put_signal(F, W, l, L_SIG + SIG_ROWS, s, C.Cb, C.Dbr, C.CbA, C.CbB, C.Cbc, C.CbAA, C.CbAB, C.CbAc)
+    if W == 1:  # a lane alone: its matrix of the ends
+        for p in range(END_COPY.shape[0]):
+            F[END_COPY[p, 0]] = F[END_COPY[p, 1]]
+        for p in range(END_ZERO.shape[0]):
+            F[END_ZERO[p]] = 0.0
 
 
 def slot_rows(Phi, GamH, aff, A, B, c, G, g0, GA, GB, Gc, WLA, WLB, WLc) -> np.ndarray:
@@ -1697,47 +1743,44 @@ def _end_inputs_code(c, h):
     return u, du
 
 
-def _guard_chains(c, xn, u):
-    """The three guards and their slopes at the step's end (rows L_GE), as chains (:func:`_chains`); the third
-    is wl: its value wl'' (which takes the inputs ``u`` too), its slope wl'."""
-    chains = []
-    for g in range(3):
-        wlb = [(L_WLB + q, u[q]) for q in range(2)] if g == 2 else []
-        chains.append((c.load(L_G0 + g), wlb + [(L_G + NX * g + j, xn[j]) for j in range(NX)]))
-        chains.append((c.load(L_GC + g), [(L_GB + 2 * g + q, u[q]) for q in range(2)]
-                       + [(L_GA + NX * g + j, xn[j]) for j in range(NX)]))
-    return chains, [L_GE + q for q in range(6)]
+def _end_terms(xn, u, du):
+    """The end terms' values, indexed as END_CHAINS' terms (E_ONE's unused: a chain starts from its row)."""
+    return [None, *u, *du, *xn]
 
 
-def _signal_chains(c, xn, u, du, sig):
-    """Signal ``sig``'s register entry at the step's end (rows L_REG + 3 sig: value, slope, curvature) from the
-    end state alone, as chains (:func:`_chains`): the slope ``C x' = CA xn + CB u + Cc`` and the curvature
-    ``CA x' + CB u' = CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the quiet step
-    never forms ``x'`` (``u``, ``du``: the inputs and their slopes at the end, :func:`_end_inputs_code`)."""
-    o = L_SIG + sig * SIG_ROWS
-    chains = [
-        (c.load(o + SG_D), [(o + SG_C + j, xn[j]) for j in range(NX)]),
-        (c.load(o + SG_CC), [(o + SG_CB + q, u[q]) for q in range(2)] + [(o + SG_CA + j, xn[j]) for j in range(NX)]),
-        (c.load(o + SG_CAC), list(zip([o + SG_CAB, o + SG_CAB + 1, o + SG_CB, o + SG_CB + 1], u + du))
-         + [(o + SG_CAA + j, xn[j]) for j in range(NX)]),
-    ]
-    return chains, [L_REG + 3 * sig + q for q in range(3)]
+def _end_scaled(c, r, v, h):
+    """End row r's value v as stored: a register entry's slope times h, its curvature times h^2."""
+    k = (r - L_REG) % 3  # the entry's value, slope, curvature
+    return v if r < L_REG or k == 0 else (c.mul(h, v) if k == 1 else c.mul(c.mul(h, h), v))
 
 
 def _emit_ends(c, xn, u, du, n_sig, h):
-    """The guards and the register entries of ``n_sig`` signals (slope times h, curvature times h^2), their
-    chains side by side."""
-    chains, rows = _guard_chains(c, xn, u)
-    for sig in range(n_sig):
-        more, more_rows = _signal_chains(c, xn, u, du, sig)
-        chains += more
-        rows += more_rows
-    vals = _chains(c, chains)
-    for r, v in zip(rows, vals):
-        if r >= L_REG:
-            k = (r - L_REG) % 3  # the entry's value, slope, curvature
-            v = v if k == 0 else (c.mul(h, v) if k == 1 else c.mul(c.mul(h, h), v))
-        c.store(r, v)
+    """The guards and their slopes at the step's end (rows L_GE) and the register entries of ``n_sig`` signals
+    (rows L_REG) from the end state, the inputs ``u`` and their slopes ``du`` (:func:`_end_inputs_code`), their
+    chains (END_CHAINS) side by side (:func:`_chains`). A signal's slope ``C x' = CA xn + CB u + Cc`` and
+    curvature ``CA x' + CB u' = CAA xn + CAB u + CAc + CB u'`` come from the rows of :class:`Rows`, so the
+    quiet step never forms ``x'``."""
+    terms = _end_terms(xn, u, du)
+    ends = END_CHAINS[:6 + 3 * n_sig]
+    vals = _chains(c, [(c.load(start), [(row, terms[t]) for row, t in chain]) for _, start, chain in ends])
+    for (r, _, _), v in zip(ends, vals):
+        c.store(r, _end_scaled(c, r, v, h))
+
+
+def _emit_ends_rows(context, builder, F_type, F, one, xn, u, du, n_sig, h):
+    """:func:`_emit_ends` for a lane alone (W = 1), four ends at once from its matrix of the ends (rows L_END):
+    one vector multiply-add a term, each end's in its chain's order, so the same bits (``one``: the lane's
+    scalar code, :func:`_emit_map_rows`)."""
+    vec = _LaneCode(context, builder, F_type, F, 1, 0, n=VEC)
+    terms = [vec.splat(x) for x in _end_terms(xn, u, du)[E_U:]]
+    n = 6 + 3 * n_sig
+    for e0 in range(0, n, VEC):
+        v = vec.load(L_END + e0)
+        for t in range(E_U, N_END_TERMS):
+            v = vec.fma(vec.load(L_END + N_ENDS * t + e0), terms[t - E_U], v)
+        for e in range(e0, min(e0 + VEC, n)):
+            r = END_CHAINS[e][0]
+            one.store(r, _end_scaled(one, r, vec.element(v, e - e0), h))
 
 
 @intrinsic
@@ -1758,7 +1801,10 @@ def _quiet_rows(typingctx, F, reg, ja, jb, w, h, has_b, lanes):
                 xn = _emit_map(c, with_b)
             hv = c.splat(h_)
             u, du = _end_inputs_code(c, hv)
-            _emit_ends(c, xn, u, du, 2 if with_b else 1, hv)
+            if W == 1:
+                _emit_ends_rows(context, builder, F_type, F_, c, xn, u, du, 2 if with_b else 1, hv)
+            else:
+                _emit_ends(c, xn, u, du, 2 if with_b else 1, hv)
 
     def codegen(context, builder, sig, args):
         with builder.if_else(args[6]) as (with_b, without_b):

@@ -205,6 +205,9 @@ def test_the_emitted_quiet_step_computes_the_map_guards_and_register_entries(W, 
     rng = np.random.default_rng(W + 2 * has_b)
     m = 4
     F = rng.standard_normal(k.N_LROWS * W)
+    if W == 1:  # a lane alone reads its ends from their matrix, as load_slot lays it out (zero off the chains)
+        F[k.END_COPY[:, 0]] = F[k.END_COPY[:, 1]]
+        F[k.END_ZERO] = 0.0
     reg = rng.standard_normal((m + 3) * k.REG_COLS * W)
     ja, jb, w = 2, 3, 0  # the delayed interval's entries and the new grid point's (the ring of m + 2, as run_block's)
     h = 1.5e-3
