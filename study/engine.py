@@ -99,7 +99,8 @@ def _maps(params_key: tuple, dynamics: str, h: float, r0: float, load_nm: float)
     WLc = np.einsum("sj,sj->s", D.A[:, 1, :], D.c)
     rows = kernel.slot_rows(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.G, D.g0, GA, GB, Gc, WLA, WLB, WLc)
     M = kernel.Maps(D.Phi, D.GamH, D.aff, D.A, D.B, D.c, D.K, D.ng, D.G, D.g0, D.target, D.reset, D.Ts_row,
-                    D.Ts0, D.H5, *(np.ascontiguousarray(a) for a in (GA, GB, Gc, WLA, WLB, WLc)), rows)
+                    D.Ts0, D.H5, *(np.ascontiguousarray(a) for a in (GA, GB, Gc, WLA, WLB, WLc)), rows,
+                    *kernel.slot_moves(rows))
     return D, M, _row_transform(D)
 
 

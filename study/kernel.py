@@ -261,6 +261,8 @@ class Maps(NamedTuple):
     WLB: np.ndarray  # (S, 2)
     WLc: np.ndarray  # (S,)
     slot_rows: np.ndarray  # (S, N_SLOT_ROWS) a lane's rows of each slot, in F's order (slot_rows, load_slot)
+    slot_moves: np.ndarray  # (S + 1, S, 2, N_SLOT_ROWS) the rows load_slot copies (slot_moves)
+    n_moves: np.ndarray  # (S + 1, S, 2) how many
 
 
 class Rows(NamedTuple):
@@ -1535,12 +1537,15 @@ def lane_view(L, l):
 
 
 @jit_step
-def _put_signal(F, W, l, o, s, C, D, CA, CB, Cc, CAA, CAB, CAc):
+def _put_signal(F, W, l, o, s, C, D, CA, CB, Cc, CAA, CAB, CAc, full):
+    """A signal's rows for slot s (:data:`SG_C` ...), from row o; ``C`` and ``D``, which no slot changes, if ``full``."""
     for j in range(NX):
-        F[(o + SG_C + j) * W + l] = C[j]
+        if full:
+            F[(o + SG_C + j) * W + l] = C[j]
         F[(o + SG_CA + j) * W + l] = CA[s, j]
         F[(o + SG_CAA + j) * W + l] = CAA[s, j]
-    F[(o + SG_D) * W + l] = D
+    if full:
+        F[(o + SG_D) * W + l] = D
     F[(o + SG_CC) * W + l] = Cc[s]
     F[(o + SG_CAC) * W + l] = CAc[s]
     for q in range(2):
@@ -1549,19 +1554,48 @@ def _put_signal(F, W, l, o, s, C, D, CA, CB, Cc, CAA, CAB, CAc):
 
 
 @jit_step
-def load_slot(F, W, l, M, C, s):
-    """Lane l's rows for mode slot s (laid out once by :func:`slot_rows`) and its gain set's rows C (at its
-    start and after each switch); a lane alone (W = 1) also its matrix of the ends (rows L_END: END_COPY,
-    END_ZERO)."""
-    for r in range(N_SLOT_ROWS):
+def load_slot(F, W, l, M, C, s, s_from, has_b):
+    """Lane l's rows for mode slot s (laid out once by :func:`slot_rows`) and its gain set's rows C: all of them
+    at its start (``s_from < 0``), at a switch from slot ``s_from`` those that differ (:func:`slot_moves`).
+    Without a derivative path (not ``has_b``) input b's rows are not read, and not written. A lane alone
+    (W = 1) also gets its matrix of the ends (rows L_END: END_COPY, END_ZERO)."""
+    f = M.slot_rows.shape[0] if s_from < 0 else s_from
+    moves = M.slot_moves[f, s, 1 if has_b else 0]
+    for p in range(M.n_moves[f, s, 1 if has_b else 0]):
+        r = moves[p]
         F[(L_PHI + r) * W + l] = M.slot_rows[s, r]
-    _put_signal(F, W, l, L_SIG, s, C.Ca, C.Dar, C.CaA, C.CaB, C.Cac, C.CaAA, C.CaAB, C.CaAc)
-    _put_signal(F, W, l, L_SIG + SIG_ROWS, s, C.Cb, C.Dbr, C.CbA, C.CbB, C.Cbc, C.CbAA, C.CbAB, C.CbAc)
+    full = s_from < 0
+    _put_signal(F, W, l, L_SIG, s, C.Ca, C.Dar, C.CaA, C.CaB, C.Cac, C.CaAA, C.CaAB, C.CaAc, full)
+    if has_b:
+        _put_signal(F, W, l, L_SIG + SIG_ROWS, s, C.Cb, C.Dbr, C.CbA, C.CbB, C.Cbc, C.CbAA, C.CbAB, C.CbAc, full)
     if W == 1:  # a lane alone: its matrix of the ends
         for p in range(END_COPY.shape[0]):
             F[END_COPY[p, 0]] = F[END_COPY[p, 1]]
         for p in range(END_ZERO.shape[0]):
             F[END_ZERO[p]] = 0.0
+
+
+def slot_moves(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows that :func:`load_slot` copies, for every slot it loads (``to``), from every slot (``from``; the
+    last: from none, at a lane's start), without and with input b (0, 1): those of ``rows`` (:func:`slot_rows`)
+    whose bits differ between the two slots, and without b not b's columns of GamH (read by a variant with a
+    derivative path only). Of the 164 rows, which a lane copied at every switch in stores a row of F apart, 120
+    differ between the play and a contact with the physical backlash, 90 but b's. Returns the moves
+    (S + 1, S, 2, N_SLOT_ROWS), each pair's padded with zeros, and their counts (S + 1, S, 2)."""
+    n_slots = rows.shape[0]
+    bits = rows.view(np.int64)
+    b_cols = np.zeros(N_SLOT_ROWS, bool)
+    b_cols[L_GAM - L_PHI + NX * NC:L_GAM - L_PHI + 2 * NX * NC] = True  # row L_GAM + NX j + i: GamH[i, j], j >= NC
+    moves = np.zeros((n_slots + 1, n_slots, 2, N_SLOT_ROWS), np.int64)
+    counts = np.zeros((n_slots + 1, n_slots, 2), np.int64)
+    for f in range(n_slots + 1):
+        for s in range(n_slots):
+            differ = np.ones(N_SLOT_ROWS, bool) if f == n_slots else bits[f] != bits[s]
+            for with_b in (0, 1):
+                r = np.flatnonzero(differ & (b_cols <= bool(with_b)))
+                moves[f, s, with_b, :r.size] = r
+                counts[f, s, with_b] = r.size
+    return moves, counts
 
 
 def slot_rows(Phi, GamH, aff, A, B, c, G, g0, GA, GB, Gc, WLA, WLB, WLc) -> np.ndarray:
@@ -2165,7 +2199,7 @@ def lane_full_step(M_ref, S_ref, Rw_ref, i, L_ref, F, reg, W, l, acc, rec_ref, k
     lane_store_entries(reg, W, l, lane.ra, lane.rb, (w,))
     lane_unfold(F, W, l, acc, lane.fst)
     if ist[S_MODE] != s:
-        load_slot(F, W, l, M, C, ist[S_MODE])
+        load_slot(F, W, l, M, C, ist[S_MODE], s, S.has_b)
     for q in range(NX):
         F[(L_XN + q) * W + l] = lane.x[q] if live else 0.0  # a dead lane idles on a zero state
     F[L_LIVE * W + l] = 1.0 if live else 0.0
@@ -2186,7 +2220,7 @@ def lane_start(M, S, C, lane, F, reg, W, l, acc, rec, idle):
     F[L_LIVE * W + l] = 0.0 if idle else 1.0
     F[L_STALE * W + l] = 0.0
     s = lane.ist[S_MODE]
-    load_slot(F, W, l, M, C, s)
+    load_slot(F, W, l, M, C, s, -1, S.has_b)
     for q in range(NX):
         F[(L_XN + q) * W + l] = lane.x[q]
     lane_guards(F, W, l, M.G, M.g0, s, lane.x, lane.xdR)

@@ -324,6 +324,48 @@ def test_a_slots_rows_are_its_maps_and_guards_in_the_lanes_layout(variant):
         np.testing.assert_array_equal(R[k.L_WLB:k.L_WLB + 2], M.WLB[s])
 
 
+@pytest.mark.parametrize("W", [1, 8])
+@pytest.mark.parametrize("has_b", [False, True])
+def test_a_switch_loads_the_rows_that_differ_and_leaves_them_as_a_full_load(W, has_b):
+    # at a switch load_slot copies only the rows that differ between the two slots (kernel.slot_moves), and
+    # without a derivative path none of input b's: every row the quiet step then reads must be a full load's,
+    # for every pair of the six slots (a load step), and the other lanes' rows untouched
+    import numba
+
+    from study import kernel as k
+    from study.engine import kernel_inputs
+
+    @numba.njit
+    def load_slot(F, W, l, M, Rw, s, s_from, has_b):  # the gain set's rows cut in compiled code, as the kernel does
+        k.load_slot(F, W, l, M, k.gain_rows(Rw, 1), s, s_from, has_b)
+
+    model = study.load_model()
+    sc = study.Scenario.from_model(model, variant="parallel", backlash_model="physical", horizon=3.0, load_step_nm=2.0)
+    G = np.array(model.published_gains) * np.array([[1.0] * 4, [0.8, 1.2, 0.9, 1.1]])
+    M, _S, Rw = kernel_inputs(model, sc, G)
+    n_slots = M.slot_rows.shape[0]
+    b_rows = [*range(k.L_GAM + k.NX * k.NC, k.L_GAM + 2 * k.NX * k.NC), *range(k.L_SIG + k.SIG_ROWS, k.L_END)]
+    read = [r for r in range(k.L_PHI, k.N_LROWS) if has_b or r not in b_rows]
+    if not has_b and W == 1:  # the ends' matrix holds b's rows too: its lanes of b are computed, not stored
+        read = [r for r in read if r < k.L_END or (r - k.L_END) % k.N_ENDS < 9]
+    rng = np.random.default_rng(5)
+    l = W - 1
+    n_moved = []
+    for s_from in range(n_slots):
+        for s in range(n_slots):
+            F = rng.standard_normal(k.N_LROWS * W)
+            full = F.copy()
+            load_slot(F, W, l, M, Rw, s_from, -1, has_b)
+            before = F.copy()
+            load_slot(F, W, l, M, Rw, s, s_from, has_b)
+            load_slot(full, W, l, M, Rw, s, -1, has_b)
+            R, R_full, R_before = F.reshape(-1, W), full.reshape(-1, W), before.reshape(-1, W)
+            np.testing.assert_array_equal(R[read, l], R_full[read, l])
+            np.testing.assert_array_equal(R[:, :l], R_before[:, :l])
+            n_moved.append(int(np.sum(R[:k.L_SIG, l] != R_before[:k.L_SIG, l])))
+    assert max(n_moved) < k.N_SLOT_ROWS and min(n_moved) == 0  # fewer rows than a full load; none within a slot
+
+
 @pytest.mark.parametrize("variant", ["pi", "parallel"])
 def test_a_gain_sets_derived_rows_as_the_kernel_reads_them_are_its_rows_times_each_slots_matrices(variant):
     # engine._rows lays every derived row of a gain set out in one row of Rows.Pa (Pb) and kernel.gain_rows cuts
