@@ -111,13 +111,13 @@ def main(argv=None) -> None:
         for i in range(args.rounds):
             for name, tree, cache in zip("ab", trees, caches):
                 times[name].append(run(tree, cache, args.workload, args.reps, core))
-            print(f"round {i + 1}: a {times['a'][-1]:.2f} ms, b {times['b'][-1]:.2f} ms, "
+            print(f"round {i + 1}: a {times['a'][-1]:.3g} ms, b {times['b'][-1]:.3g} ms, "
                   f"b / a {times['b'][-1] / times['a'][-1]:.3f}", flush=True)
     s = summary(times["a"], times["b"])
     print(f"\n{args.workload}, {args.rounds} rounds, ms a pass of the workload:")
     print("| version | best | median of the rounds |\n|---|---|---|")
-    print(f"| a ({args.a}) | {s['a_best']:.2f} | {s['a_median']:.2f} |")
-    print(f"| b ({args.b}) | {s['b_best']:.2f} | {s['b_median']:.2f} |")
+    print(f"| a ({args.a}) | {s['a_best']:.3g} | {s['a_median']:.3g} |")
+    print(f"| b ({args.b}) | {s['b_best']:.3g} | {s['b_median']:.3g} |")
     print(f"\nb / a: {s['ratio_median']:.3f} (median of the rounds; {s['ratio_min']:.3f} to {s['ratio_max']:.3f}); "
           f"of the bests {s['ratio_of_bests']:.3f}")
 
