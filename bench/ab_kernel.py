@@ -37,6 +37,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
 from profile_kernel import WORKLOADS  # noqa: E402  (the workloads are profile_kernel's: pop40, pop40-none, ga, one)
 
+REPS_DEFAULT, REPS = 15, {"one": 300}  # a run's calls of the workload: a run takes tens of ms at least
+
 # one run of a version: its own study package, profile_kernel's workload (one pass compiles or loads the
 # kernel), then its best pass, ms
 _RUN = """
@@ -95,9 +97,12 @@ def main(argv=None) -> None:
     ap.add_argument("--b", default="HEAD", help="the version to time: a git revision or a folder")
     ap.add_argument("--workload", choices=WORKLOADS, default="pop40")
     ap.add_argument("--rounds", type=int, default=8, help="runs of each version, in turn")
-    ap.add_argument("--reps", type=int, default=15, help="calls of the workload in a run (its best is the run's)")
+    ap.add_argument("--reps", type=int, default=None,
+                    help=f"calls of the workload in a run, its best the run's (default: {REPS}, else {REPS_DEFAULT})")
     ap.add_argument("--core", default="1", help="the core the runs are pinned to (taskset); 'none': not pinned")
     args = ap.parse_args(argv)
+    if args.reps is None:
+        args.reps = REPS.get(args.workload, REPS_DEFAULT)
     if args.rounds < 1 or args.reps < 1:
         raise SystemExit("ab_kernel: --rounds and --reps must be at least 1")
     core = None if args.core == "none" else args.core
