@@ -1632,7 +1632,8 @@ def reg_at(j, sig, col, W):
 # The quiet step's dot products (the map, the guards, the register entries) as code emitted for every lane at
 # once: one basic block of straight-line code, in vectors of VEC lanes (the copies' width: a row stored in
 # fours is read back in fours from the store buffer), or for a lane alone the map in vectors of its rows and
-# the rest in scalars; the independent chains side by side (_chains). The delayed interval's Hermite data
+# the ends in vectors of four ends (_emit_ends_rows); the independent chains side by side (_chains). The
+# delayed interval's Hermite data
 # (rows L_D) are read from the block's registers, and the register entries at the new grid point (rows
 # L_REG) written there, in place (_register_places): a lane alone spent a sixth of its quiet step copying
 # them between the registers and F. Each multiply-add is
