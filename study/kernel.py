@@ -1481,8 +1481,8 @@ END_CHAINS = _end_chains()
 # a lane alone holds the ends' rows again as a matrix, term by term (F's row L_END + N_ENDS * term + end): the
 # emitted quiet step computes four ends with one vector multiply-add a term, each end's multiply-adds in its
 # chain's order (a term not in an end's chain is 0 there: ``x + 0 * t`` is ``x`` for a finite t). load_slot
-# copies END_COPY's (to, from) rows and zeroes END_ZERO's (a lane alone shares its block's F, and a block's lanes
-# write all of it)
+# copies END_COPY's (to, from) rows, and at the lane's start zeroes END_ZERO's (a lane alone shares its block's
+# F, and a block's lanes write all of it)
 END_COPY = np.array([(L_END + e, start) for e, (_, start, _) in enumerate(END_CHAINS)]
                     + [(L_END + N_ENDS * t + e, row) for e, (_, _, terms) in enumerate(END_CHAINS) for row, t in terms],
                     dtype=np.int64)
@@ -1558,21 +1558,22 @@ def load_slot(F, W, l, M, C, s, s_from, has_b):
     """Lane l's rows for mode slot s (laid out once by :func:`slot_rows`) and its gain set's rows C: all of them
     at its start (``s_from < 0``), at a switch from slot ``s_from`` those that differ (:func:`slot_moves`).
     Without a derivative path (not ``has_b``) input b's rows are not read, and not written. A lane alone
-    (W = 1) also gets its matrix of the ends (rows L_END: END_COPY, END_ZERO)."""
-    f = M.slot_rows.shape[0] if s_from < 0 else s_from
-    moves = M.slot_moves[f, s, 1 if has_b else 0]
-    for p in range(M.n_moves[f, s, 1 if has_b else 0]):
+    (W = 1) also gets its matrix of the ends (rows L_END: END_COPY; END_ZERO at its start)."""
+    full = s_from < 0
+    f, b = M.slot_rows.shape[0] if full else s_from, 1 if has_b else 0
+    moves = M.slot_moves[f, s, b]
+    for p in range(M.n_moves[f, s, b]):
         r = moves[p]
         F[(L_PHI + r) * W + l] = M.slot_rows[s, r]
-    full = s_from < 0
     _put_signal(F, W, l, L_SIG, s, C.Ca, C.Dar, C.CaA, C.CaB, C.Cac, C.CaAA, C.CaAB, C.CaAc, full)
     if has_b:
         _put_signal(F, W, l, L_SIG + SIG_ROWS, s, C.Cb, C.Dbr, C.CbA, C.CbB, C.Cbc, C.CbAA, C.CbAB, C.CbAc, full)
     if W == 1:  # a lane alone: its matrix of the ends
         for p in range(END_COPY.shape[0]):
             F[END_COPY[p, 0]] = F[END_COPY[p, 1]]
-        for p in range(END_ZERO.shape[0]):
-            F[END_ZERO[p]] = 0.0
+        if full:  # the entries off the chains: only a block's use of F before this lane's start writes them
+            for p in range(END_ZERO.shape[0]):
+                F[END_ZERO[p]] = 0.0
 
 
 def slot_moves(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1592,7 +1593,7 @@ def slot_moves(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         for s in range(n_slots):
             differ = np.ones(N_SLOT_ROWS, bool) if f == n_slots else bits[f] != bits[s]
             for with_b in (0, 1):
-                r = np.flatnonzero(differ & (b_cols <= bool(with_b)))
+                r = np.flatnonzero(differ if with_b else differ & ~b_cols)
                 moves[f, s, with_b, :r.size] = r
                 counts[f, s, with_b] = r.size
     return moves, counts
