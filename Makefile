@@ -72,14 +72,14 @@ bench: $(STAMP) ## speed and accuracy of the engines, as ratios measured in one 
 
 PROFILE ?= pop40
 ANNOTATE ?= 0
-profile: $(STAMP) ## where the exact engine's time goes, sampled by perf (Linux; PROFILE=pop40|pop40-none|ga|one, ANNOTATE=N: the hottest instructions of N functions; about 2 min)
+profile: $(STAMP) ## where the exact engine's time goes, sampled by perf (Linux; PROFILE=pop40|pop40-none|ga|one|simulate, ANNOTATE=N: the hottest instructions of N functions; about 2 min)
 	$(PY) bench/profile_kernel.py --workload $(PROFILE) --annotate $(ANNOTATE)
 
 A ?= HEAD~1
 B ?= HEAD
 WORKLOAD ?= pop40
 ROUNDS ?= 8
-ab: $(STAMP) ## two versions of the engine timed in turn (A, B: git revisions or folders; WORKLOAD=pop40|pop40-none|ga|one, ROUNDS=8; 4-6 min)
+ab: $(STAMP) ## two versions of the engine timed in turn (A, B: git revisions or folders; WORKLOAD=pop40|pop40-none|ga|one|simulate, ROUNDS=8; 4-6 min)
 	$(PY) bench/ab_kernel.py --a $(A) --b $(B) --workload $(WORKLOAD) --rounds $(ROUNDS)
 
 # ---------------------------------------------------------------------------------------------------------------

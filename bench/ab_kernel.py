@@ -14,8 +14,9 @@ it away).
 The workloads are ``bench/profile_kernel.py``'s (``workload``): ``pop40`` (40
 gain sets within +-30 % of Table 3, ``pi``, physical backlash, ``run_many``),
 ``pop40-none`` (the same without backlash: the quiet steps), ``ga`` (Table-2
-GA runs, seeds 0 and 1 in turn), ``one`` (Table 3's gains alone). Times are
-a pass of the workload's, in ms.
+GA runs, seeds 0 and 1 in turn), ``one`` (Table 3's gains alone),
+``simulate`` (Table 3's gains by ``study.simulate()``, the metrics only). Times
+are a pass of the workload's, in ms.
 
 Example::
 
@@ -35,9 +36,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
-from profile_kernel import WORKLOADS  # noqa: E402  (the workloads are profile_kernel's: pop40, pop40-none, ga, one)
+from profile_kernel import WORKLOADS  # noqa: E402  (the workloads are profile_kernel's: pop40, pop40-none, ga, one, simulate)
 
-REPS_DEFAULT, REPS = 15, {"one": 300}  # a run's calls of the workload: a run takes tens of ms at least
+REPS_DEFAULT, REPS = 15, {"one": 300, "simulate": 300}  # a run's calls of the workload: a run takes tens of ms at least
 
 # one run of a version: its own study package, profile_kernel's workload (one pass compiles or loads the
 # kernel), then its best pass, ms

@@ -17,7 +17,9 @@ are the README's ("Where a population's time goes, sampled"):
 Workloads: ``pop40`` (40 gain sets within +-30 % of Table 3, ``pi``, physical
 backlash, ``run_many``), ``pop40-none`` (the same without backlash: quiet block
 steps and metric pieces), ``ga`` (Table-2 GA runs, seeds 0 and 1), ``one``
-(Table 3's gains, ``run_many``). The compile takes 1.5-2 minutes.
+(Table 3's gains, ``run_many``), ``simulate`` (Table 3's gains by
+``study.simulate()`` with the metrics only: the kernel and its Python around
+it). The compile takes 1.5-2 minutes.
 
 ``--annotate N`` also prints, for the N functions with the most samples, their
 hottest windows of instructions with the samples of each (the code read from
@@ -51,7 +53,7 @@ GROUPS = {
     "switch search": ("_first_crossing", "_poly_fd", "_poly_root", "_poly_at"),
     "metric pieces split": ("lane_split", "accumulator"),
 }
-WORKLOADS = ("pop40", "pop40-none", "ga", "one")
+WORKLOADS = ("pop40", "pop40-none", "ga", "one", "simulate")
 WINDOW = 24  # instructions in an annotated window
 
 
@@ -121,6 +123,8 @@ def workload(name: str):
         return lambda: run_ga(CachedObjective(model, scenario), settings, next(seeds) % 2)
     scenario = study.Scenario.from_model(model, variant="pi",
                                          backlash_model="none" if name == "pop40-none" else "physical")
+    if name == "simulate":
+        return lambda: study.simulate(model, scenario=scenario, trajectory=False)
     G = g[None, :] if name == "one" else g * np.random.default_rng(2024).uniform(0.7, 1.3, (40, 4))
     return lambda: engine.ExactEngine.run_many(model, scenario, G)
 

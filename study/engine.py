@@ -51,7 +51,10 @@ class Trace(NamedTuple):
     DIVERGED, CHATTER; ``signals``: ``t``, ``x`` (n, 6), ``mode``, ``Ts``,
     ``Tm``, ``u`` (empty without a trajectory); ``switch_times``,
     ``switch_modes``: every switch (None without a trajectory); ``extra``:
-    engine-specific entries for the response's ``params``.
+    engine-specific entries for the response's ``params``; ``controller_rows``:
+    the rows of ``a`` and ``b`` on the state, ``(Ca, Cb)`` of shapes (1, 6), if
+    the engine computed them (:func:`study.plant.stacked_controller_rows`), for
+    the pole test to reuse.
 
     A NamedTuple, as a frozen dataclass with new empty arrays took 3 of a simulation's 75 us of Python: its
     defaults are immutable and shared.
@@ -64,6 +67,7 @@ class Trace(NamedTuple):
     switch_times: np.ndarray | None = None
     switch_modes: np.ndarray | None = None
     extra: Mapping = MappingProxyType({})
+    controller_rows: tuple | None = None
 
 
 def get_engine(name):
@@ -219,7 +223,7 @@ class ExactEngine:
         acc, flags, nsw = np.zeros((1, N_ACC)), np.zeros(1, np.int64), np.zeros(1, np.int64)
         if not trajectory:
             run_kernel(M, S, Rw, block, acc, flags, nsw, NO_RECORD)
-            return Trace(acc[0], int(flags[0]), int(nsw[0]))
+            return Trace(acc[0], int(flags[0]), int(nsw[0]), controller_rows=(Rw.Ca, Rw.Cb))
         if S.n_steps + 1 > MAX_TRAJECTORY_POINTS:
             raise StudyError(f"a trajectory of {S.n_steps:.3g} steps is above the limit of {MAX_TRAJECTORY_POINTS:.0e} "
                              "points; shorten --horizon (simulate without --csv/--plot keeps no trajectory, and has "
@@ -235,7 +239,7 @@ class ExactEngine:
         signals = {"t": rec.t[:nrec].copy(), "x": rec.x[:nrec].copy(), "mode": rec.mode[:nrec].copy(),
                    "Ts": rec.Ts[:nrec].copy(), "Tm": rec.Tm[:nrec].copy(), "u": rec.u[:nrec].copy()}
         return Trace(acc[0], int(flags[0]) & ~TRUNCATED, int(nsw[0]), signals, rec.sw_t[:ns].copy(), rec.sw_mode[:ns].copy(),
-                     {"h_s": S.h})
+                     {"h_s": S.h}, (Rw.Ca, Rw.Cb))
 
 
 _kernel_entry = None  # the compiled kernel's entry point, once the first call has picked it (run_kernel)

@@ -112,9 +112,11 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
     return _assemble(parts, Ca, Cb)
 
 
-def _gain_rows(parts: _LoopParts, variant: str, gains):
+def _gain_rows(parts: _LoopParts, variant: str, gains, rows=None):
     """The rows of ``a`` and ``b`` of gain sets ``gains`` on every state (:func:`study.plant.controller_rows`), for
-    the plant of the loop's ``parts``."""
+    the plant of the loop's ``parts``: ``rows`` if given (see :func:`stable_mask`)."""
+    if rows is not None:
+        return rows
     C, _D = stacked_controller_rows("none", variant, parts.p, gains)
     n = C.shape[0] // 2
     return C[:n], C[n:]
@@ -230,14 +232,19 @@ def max_real_poles(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> 
     return np.maximum(rest, _pade_max_real(plant.Td, pade_order)) if undriven else rest
 
 
-def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.ndarray:
+def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER, rows=None) -> np.ndarray:
     """SPEC's linear test for many gain sets (n, 4) at once: are all contact-loop poles in the open left
     half-plane? The same verdicts as ``max_real_poles(...) < 0``, from the Routh-Hurwitz test with a margin
     (:mod:`study.routh`); the eigenvalues settle the gain sets within that margin of the boundary.
     As in :func:`max_real_poles`, ``pi``'s undriven delay block is tested apart: its poles are Pade's.
+
+    ``rows``, optional: the gain sets' rows ``(Ca, Cb)`` of :func:`study.plant.controller_rows`, when the caller
+    has them already (an engine's :class:`study.engine.Trace`). The controller's rows do not depend on the
+    backlash model or its size (the controller is built before the plant, :func:`study.plant.symbolic_loop`),
+    so an engine's rows for any model are the test's own; reusing them saves a simulation one CasADi call.
     """
     parts = _loop_parts(plant, variant, pade_order)
-    Ca, Cb = _gain_rows(parts, variant, gains)
+    Ca, Cb = _gain_rows(parts, variant, gains, rows)
     args = (parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Cb, parts.scale, parts.scale_a, routh.SIGMA_REL)
     stable, decided, undriven = _stable_verdicts(*args)
     if not decided:  # a verdict UNDECIDED: within the margin of the boundary (rare: assembled again, kept)

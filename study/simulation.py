@@ -84,9 +84,10 @@ def _resolve(model, scenario, **settings) -> tuple[Model, Scenario]:
     return model, scenario
 
 
-def linear_stable(model: Model, variant: str, G: np.ndarray) -> np.ndarray:
-    """SPEC's linear test: the contact loop's poles (delay by Pade) in the open left half-plane, per gain set."""
-    return stable_mask(model.plant, variant, G)
+def linear_stable(model: Model, variant: str, G: np.ndarray, rows=None) -> np.ndarray:
+    """SPEC's linear test: the contact loop's poles (delay by Pade) in the open left half-plane, per gain set
+    (``rows``: G's controller rows, if an engine computed them: :func:`study.linear.stable_mask`)."""
+    return stable_mask(model.plant, variant, G, rows=rows)
 
 
 def finalise(acc, flags: int, n_switches: int, scenario: Scenario, stable_lin: bool) -> dict:
@@ -246,7 +247,8 @@ def simulate(model: Model | str | None = None, variant: str | None = None, gains
         raise StudyError("simulate takes one gain set; use evaluate for many")
     eng = get_engine(engine)
     trace = eng.run_one(model, sc, G[0], trajectory=trajectory, **engine_options)
-    metrics = finalise(trace.acc, trace.flags, trace.n_switches, sc, bool(linear_stable(model, sc.variant, G)[0]))
+    stable_lin = bool(linear_stable(model, sc.variant, G, trace.controller_rows)[0])
+    metrics = finalise(trace.acc, trace.flags, trace.n_switches, sc, stable_lin)
     return _response(trace, metrics, run_params(model, sc, G[0], eng.name, trace.extra))
 
 

@@ -80,6 +80,31 @@ def test_batched_pole_check_matches_single(model):
         assert np.allclose(batched, single, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("trajectory", [False, True])
+def test_simulate_reuses_the_engines_controller_rows_which_are_the_pole_tests_own(model, trajectory):
+    """simulate() hands the exact engine's controller rows to the pole test: they must be, bit for bit, the rows
+    the test computes for itself (its loop without backlash, alpha = 0), for every variant and backlash model, so
+    that the verdict is the test's own; gain sets on both sides of the boundary give both verdicts."""
+    from study.engine import ExactEngine
+    from study.plant import param_vector, stacked_controller_rows
+
+    rng = np.random.default_rng(11)
+    G = np.array(PAPER_GAINS) * rng.uniform(0.3, 3.0, size=(6, 4))
+    verdicts = []
+    for variant in ("pi", "parallel", "feedback", "series"):
+        own = [stacked_controller_rows("none", variant, param_vector(model.plant, 0.0), g[None, :])[0] for g in G]
+        for bm in ("none", "deadzone", "physical"):
+            sc = study.Scenario(variant=variant, backlash_model=bm, backlash_deg=2.0, horizon=0.05)
+            for g, C in zip(G, own):
+                Ca, Cb = ExactEngine.run_one(model, sc, g, trajectory=trajectory).controller_rows
+                assert np.array_equal(np.concatenate([Ca, Cb]), C)
+                r = study.simulate(model, scenario=sc, gains=g, trajectory=trajectory)
+                alone = bool(linear.stable_mask(model.plant, variant, g[None, :])[0])
+                assert r.metrics["stable"] == (alone and not r.metrics["diverged"])
+                verdicts.append(alone)
+    assert any(verdicts) and not all(verdicts)
+
+
 def test_pole_check_without_b_splits_off_the_undriven_delay(model):
     """For pi, the delay of b is undriven: its block's poles and the rest's are the whole loop's."""
     rng = np.random.default_rng(4)
