@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import study
+from study import linear
 from study.model_spec import Numerics
 
 PAPER_GAINS = study.load_model().published_gains
@@ -72,6 +73,28 @@ def test_a_lone_gain_sets_deferred_metric_is_the_blocks_bit_for_bit(model, varia
                 assert df[k].iloc[i] == v, (i, k)
                 compared += 1
     assert compared >= 50  # most of the nine are stable: their integrals, extremes and times are compared
+
+
+def test_a_repeated_call_reuses_the_setup_of_the_same_objects_only(model):
+    """The engine keeps the last model and scenario's setup, and the pole test the last plant's loop parts, by
+    identity: alternating settings and drives (another object each, equal ones too) gives each its own result."""
+    other = dataclasses.replace(model, plant=dataclasses.replace(model.plant, Td=0.005))
+    settings = [(model, dict(backlash_model="physical")), (model, dict(backlash_model="physical", backlash_deg=2.0)),
+                (other, dict(backlash_model="physical")), (model, dict(backlash_model="none"))]
+    scenarios = [(m, study.Scenario.from_model(m, variant="parallel", horizon=2.0, **kw)) for m, kw in settings]
+    first = [study.simulate(m, scenario=sc, trajectory=False).metrics for m, sc in scenarios]
+    assert len({(r["itae"], r["n_switches"]) for r in first}) == len(first)  # four different runs
+    for _ in range(2):
+        for (m, sc), ref in zip(scenarios + scenarios[::-1], first + first[::-1]):
+            assert study.simulate(m, scenario=sc, trajectory=False).metrics == ref
+            twin = dataclasses.replace(sc)  # equal, another object
+            assert study.simulate(m, scenario=twin, trajectory=False).metrics == ref
+    G = np.array(PAPER_GAINS) * np.array([[1.0], [1.2], [3.0]])  # the second stable with the shorter delay only
+    verdicts = {id(m.plant): linear.stable_mask(m.plant, "parallel", G) for m in (model, other)}
+    assert verdicts[id(model.plant)].tolist() == [True, False, False]
+    assert verdicts[id(other.plant)].tolist() == [True, True, False]
+    for m in (model, other, model, other):
+        assert np.array_equal(linear.stable_mask(m.plant, "parallel", G), verdicts[id(m.plant)])
 
 
 def test_step_refinement_converges(model):
