@@ -199,7 +199,7 @@ def _rows(scenario, p, T, G) -> kernel.Rows:
     """
     C, direct = stacked_controller_rows(scenario.dynamics, scenario.variant, p, G)  # a's rows, then b's
     n = G.shape[0]
-    P = C @ T  # one product for both signals
+    P = np.dot(C, T)  # one product for both signals (BLAS's dgemm as C @ T, without the ufunc's 1 us of set-up)
     direct *= scenario.r0
     return kernel.Rows(C[:n], C[n:], direct[:n], direct[n:], P[:n], P[n:])
 
