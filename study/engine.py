@@ -37,6 +37,7 @@ from . import kernel
 from .accumulator import N_ACC, TRUNCATED
 from .discretise import discretise
 from .errors import StudyError, ToolError
+from .memo import last_result
 from .plant import param_vector, stacked_controller_rows
 
 ENGINE_NAMES = ("exact", "casadi")
@@ -138,21 +139,10 @@ def _on_grid(t: float, h: float) -> bool:
     return abs(round(t / h) * h - t) <= 1e-9 * max(h, t)
 
 
-_last_setup = (None, None, None)  # the last model and scenario set up, and their setup (both objects are frozen)
-
-
+@last_result  # a GA's, a campaign's, a loop's same objects: without the cache's hashing (2 of this call's 3 us)
 def _setup(model, scenario):
-    """The parameters, the shared maps, the row transform (:func:`_row_transform`) and the run's settings.
-
-    The same two objects as the last call's (a GA's, a campaign's, a loop of ``simulate()``'s) take the last
-    setup: the cache's key hashes the plant, numerics and scenario field by field (2 of this call's 3 us)."""
-    global _last_setup
-    last_model, last_scenario, setup = _last_setup
-    if last_model is model and last_scenario is scenario:
-        return setup
-    setup = _setup_for(model.plant, model.numerics, scenario)
-    _last_setup = (model, scenario, setup)
-    return setup
+    """The parameters, the shared maps, the row transform (:func:`_row_transform`) and the run's settings."""
+    return _setup_for(model.plant, model.numerics, scenario)
 
 
 @lru_cache(maxsize=64)

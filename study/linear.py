@@ -18,6 +18,7 @@ from scipy.linalg import lapack, matrix_balance
 
 from . import routh
 from .jitcache import njit
+from .memo import last_result
 from .plant import controller_rows, mode_matrices, param_vector, stacked_controller_rows
 
 if TYPE_CHECKING:  # python-control takes 1.5 s to import: only the functions that build its systems load it
@@ -107,7 +108,7 @@ def loop_matrices(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> n
     Assembled directly, so that one batched ``eigvals`` call serves a GA
     population; a test checks their eigenvalues against python-control's poles.
     """
-    parts = _parts_of(plant, variant, pade_order)
+    parts = _loop_parts(plant, variant, pade_order)
     Ca, Cb = _gain_rows(parts, variant, gains)
     return _assemble(parts, Ca, Cb)
 
@@ -184,21 +185,7 @@ class _LoopParts(NamedTuple):
     scale_a: np.ndarray
 
 
-_last_parts = (None, None, None, None)  # the last plant, variant and order asked for, and their parts
-
-
-def _parts_of(plant, variant: str, pade_order: int) -> _LoopParts:
-    """:func:`_loop_parts`, the last call's parts again for the same plant object (frozen): the cache's key hashes
-    the plant field by field (most of this call's 1 us)."""
-    global _last_parts
-    last_plant, last_variant, last_order, parts = _last_parts
-    if last_plant is plant and last_variant == variant and last_order == pade_order:
-        return parts
-    parts = _loop_parts(plant, variant, pade_order)
-    _last_parts = (plant, variant, pade_order, parts)
-    return parts
-
-
+@last_result  # the same plant object as the last call's: without the cache's hashing of it (most of its 1 us)
 @lru_cache(maxsize=64)
 def _loop_parts(plant, variant: str, pade_order: int) -> _LoopParts:
     p = param_vector(plant, 0.0)
@@ -228,7 +215,7 @@ def loop_matrix(plant, variant: str, gains, pade_order: int = PADE_ORDER) -> np.
 def _loop_stack(plant, variant: str, gains, pade_order: int):
     """The loop matrices of gain sets ``gains``, their plant's parts, and whether no gain set drives the delay
     of ``b`` (then the matrices leave that block out: its poles are the Pade approximant's alone)."""
-    parts = _parts_of(plant, variant, pade_order)
+    parts = _loop_parts(plant, variant, pade_order)
     Ca, Cb = _gain_rows(parts, variant, gains)
     undriven = _b_undriven(Cb, KEEP)
     return _assemble(parts, Ca, None if undriven else Cb), parts, undriven
@@ -258,7 +245,7 @@ def stable_mask(plant, variant: str, gains, pade_order: int = PADE_ORDER, rows=N
     backlash model or its size (the controller is built before the plant, :func:`study.plant.symbolic_loop`),
     so an engine's rows for any model are the test's own; reusing them saves a simulation one CasADi call.
     """
-    parts = _parts_of(plant, variant, pade_order)
+    parts = _loop_parts(plant, variant, pade_order)
     Ca, Cb = _gain_rows(parts, variant, gains, rows)
     args = (parts.fixed, parts.B, parts.Bp, parts.Dp, KEEP, Ca, Cb, parts.scale, parts.scale_a, routh.SIGMA_REL)
     stable, decided, undriven = _stable_verdicts(*args)

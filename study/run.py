@@ -37,7 +37,7 @@ RESULT_COLUMNS = (
 
 # what computes a run: model file -> plant -> maps -> kernel -> metrics -> objective -> optimiser -> row
 NUMERICAL_MODULES = ("model_spec", "scenario", "plant", "discretise", "kernel", "accumulator", "engine", "linear",
-                     "routh", "metrics", "simulation", "objective", "ga", "optimizers", "run")
+                     "routh", "memo", "metrics", "simulation", "objective", "ga", "optimizers", "run")
 
 
 @dataclass(frozen=True)
